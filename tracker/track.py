@@ -50,6 +50,7 @@ from .stereo import StereoConfig
 __all__ = [
     "POSES_FORMAT",
     "FramePose",
+    "SequenceTracker",
     "TrackConfig",
     "TrackRun",
     "compare_with_without_limits",
@@ -156,6 +157,123 @@ def _limit_field(model: object | None, q: torch.Tensor) -> float:
     return float(model.field(q.to(torch.float64)))  # type: ignore[attr-defined]
 
 
+class SequenceTracker:
+    """Fits one frame after another, each warm-started from the last (see the module docstring).
+
+    The state between frames is the last pose and whether the next frame needs a fresh
+    initialisation (first frame, after a ``diverged`` one). :func:`track_clouds` is a loop over
+    :meth:`step`; the tracking service keeps one per session.
+
+    Args:
+        body: the arm's sizes.
+        cfg: the per-frame fit.
+        limits: the :class:`limits.model.JointLimitModel` (needed by the shoulder prior and the
+            clamp; also reports ``limit_field``).
+        viewpoints_mm: ``(C, 3)`` camera centres (the model → data term's visibility test).
+        truth_init: ``(shoulder quaternion (4,), elbow flexion in degrees)`` of the first frame,
+            used when ``cfg.init`` is ``truth`` or ``auto``.
+
+    Raises:
+        ValueError: ``cfg.init == "truth"`` without ``truth_init``, or a shoulder prior without a
+            model.
+    """
+
+    def __init__(
+        self,
+        body: ArmBody,
+        cfg: FitConfig,
+        limits: object | None = None,
+        *,
+        viewpoints_mm: np.ndarray | None = None,
+        truth_init: tuple[np.ndarray, float] | None = None,
+    ) -> None:
+        if cfg.init == "truth" and truth_init is None:
+            raise ValueError(
+                "init='truth' needs the first frame's true pose (truth_init); use 'search'"
+            )
+        if cfg.prior in ("shoulder", "both") and limits is None:
+            raise ValueError(f"prior={cfg.prior!r} needs a joint-limit model (limits=...)")
+        self.body, self.cfg, self.limits = body, cfg, limits
+        self.viewpoints_mm = viewpoints_mm
+        self.truth_init = truth_init
+        self.clamp_shoulder = cfg.clamp and cfg.prior in ("shoulder", "both")
+        self.clamp_elbow = cfg.clamp and cfg.prior in ("elbow", "both")
+        self._elbow_range = (math.radians(cfg.elbow_min_deg), math.radians(cfg.elbow_max_deg))
+        self.q: torch.Tensor | None = None
+        """The last shoulder quaternion ``(4,)`` (``None`` before the first fitted frame)."""
+        self.b: torch.Tensor | None = None
+        """The last elbow flexion in radians (0-d)."""
+        self.need_init = True
+        self.first = True
+        self.fitted = False  # whether some frame has been fitted (a no_data frame carries it)
+
+    def step(self, frame: int, points_mm: np.ndarray, T_world_thorax: np.ndarray) -> FramePose:
+        """Fit one frame's cloud ``(N, 3)`` (world mm) given the torso pose ``(4, 4)``; never raises
+        on bad data (the row's status says what happened)."""
+        cfg, body, limits = self.cfg, self.body, self.limits
+        Tt = torch.as_tensor(np.asarray(T_world_thorax), dtype=torch.float64)
+        t0 = time.perf_counter()
+        init = "warm"
+        first, self.first = self.first, False
+        if self.need_init and first and cfg.init in ("truth", "auto") and self.truth_init:
+            self.q = torch.as_tensor(np.asarray(self.truth_init[0], dtype=np.float64))
+            self.b = torch.tensor(math.radians(float(self.truth_init[1])), dtype=torch.float64)
+            self.need_init, init = False, "truth"
+        q, b = self.q, self.b
+        predicted = None if self.need_init or q is None else forward_kinematics(q, b, body, Tt)
+        pts = select_arm_points(
+            points_mm, body, Tt, cfg, predicted=predicted, seed=cfg.seed * 100003 + int(frame)
+        )
+        n = int(pts.shape[0])
+        if n < cfg.min_points:
+            if self.fitted and q is not None:
+                pose = forward_kinematics(q, b, body, Tt)
+                return _record(frame, q, b, pose, None, limits, 0, "no_data", n, "carry", t0)
+            return FramePose.without_pose(frame, "no_data", n, "none", time.perf_counter() - t0)
+        obj = ArmObjective(pts, body, Tt, cfg, limits, self.viewpoints_mm)
+        try:
+            if self.need_init or q is None:
+                res = search_initial_pose(obj)[0]
+                init = "search"
+            else:
+                res = _fit_warm(obj, q, b, cfg)
+        except (RuntimeError, ValueError) as err:  # a numerical failure: never stop the sequence
+            log.warning(
+                "frame %s: the fit failed (%s); re-initialising on the next frame", frame, err
+            )
+            self.need_init = True
+            if self.fitted and q is not None:
+                pose = forward_kinematics(q, b, body, Tt)
+                return _record(frame, q, b, pose, None, limits, 0, "diverged", n, init, t0)
+            return FramePose.without_pose(frame, "diverged", n, init, time.perf_counter() - t0)
+        q_new, b_new = res.shoulder_q[0], res.elbow_rad[0]
+        status = res.status[0]
+        if self.clamp_shoulder and float(terms_outside(res)) > 0:
+            q_new = limits.project(q_new)  # type: ignore[union-attr]  # inside: unchanged anyway
+        if self.clamp_elbow:
+            b_new = b_new.clamp(*self._elbow_range)
+        changed = not (
+            torch.equal(q_new, res.shoulder_q[0]) and torch.equal(b_new, res.elbow_rad[0])
+        )
+        terms = obj(q_new[None], b_new[None]) if changed else res.terms
+        self.need_init = status == "diverged"  # then the next frame starts again from a search
+        self.q, self.b = q_new, b_new
+        self.fitted = True
+        return _record(
+            frame,
+            q_new,
+            b_new,
+            terms.pose[0],
+            terms,
+            limits,
+            int(res.iterations[0]),
+            status,
+            n,
+            init,
+            t0,
+        )
+
+
 def track_clouds(
     clouds: Iterable[tuple[int, np.ndarray]],
     body: ArmBody,
@@ -167,136 +285,22 @@ def track_clouds(
     truth_init: tuple[np.ndarray, float] | None = None,
     on_frame: Callable[[FramePose], None] | None = None,
 ) -> list[FramePose]:
-    """Fit every frame of a sequence in order (see the module docstring).
+    """Fit every frame of a sequence in order with one :class:`SequenceTracker`.
 
     Args:
         clouds: ``(frame, points (N, 3) world mm)`` in tracking order.
-        body: the arm's sizes.
+        body, cfg, limits, viewpoints_mm, truth_init: as for :class:`SequenceTracker`.
         T_world_thorax: the known torso pose ``(4, 4)``, or a function of the frame giving it.
-        cfg: the per-frame fit.
-        limits: the :class:`limits.model.JointLimitModel` (needed by the shoulder prior and the
-            clamp; also reports ``limit_field``).
-        viewpoints_mm: ``(C, 3)`` camera centres (the model → data term's visibility test).
-        truth_init: ``(shoulder quaternion (4,), elbow flexion in degrees)`` of the first frame,
-            used when ``cfg.init`` is ``truth`` or ``auto``.
         on_frame: called with each frame's result as soon as it is known (progress bars).
 
     Returns:
         One :class:`FramePose` per input frame.
-
-    Raises:
-        ValueError: ``cfg.init == "truth"`` without ``truth_init``, or a shoulder prior without a
-            model.
     """
-    if cfg.init == "truth" and truth_init is None:
-        raise ValueError(
-            "init='truth' needs the first frame's true pose (truth_init); use 'search'"
-        )
-    if cfg.prior in ("shoulder", "both") and limits is None:
-        raise ValueError(f"prior={cfg.prior!r} needs a joint-limit model (limits=...)")
-    clamp_shoulder = cfg.clamp and cfg.prior in ("shoulder", "both")
-    clamp_elbow = cfg.clamp and cfg.prior in ("elbow", "both")
-    lo, hi = math.radians(cfg.elbow_min_deg), math.radians(cfg.elbow_max_deg)
-    q: torch.Tensor | None = None
-    b: torch.Tensor | None = None
-    need_init = True
-    first = True
-    fitted = False  # whether some frame has been fitted (a no_data frame carries its pose)
+    tracker = SequenceTracker(body, cfg, limits, viewpoints_mm=viewpoints_mm, truth_init=truth_init)
     out: list[FramePose] = []
     for frame, pts_np in clouds:
-        T = np.asarray(T_world_thorax(frame) if callable(T_world_thorax) else T_world_thorax)
-        Tt = torch.as_tensor(T, dtype=torch.float64)
-        t0 = time.perf_counter()
-        init = "warm"
-        if need_init and first and cfg.init in ("truth", "auto") and truth_init is not None:
-            q = torch.as_tensor(np.asarray(truth_init[0], dtype=np.float64))
-            b = torch.tensor(math.radians(float(truth_init[1])), dtype=torch.float64)
-            need_init, init = False, "truth"
-        predicted = None if need_init or q is None else forward_kinematics(q, b, body, Tt)
-        pts = select_arm_points(
-            pts_np, body, Tt, cfg, predicted=predicted, seed=cfg.seed * 100003 + int(frame)
-        )
-        if pts.shape[0] < cfg.min_points:
-            if fitted and q is not None:
-                pose = forward_kinematics(q, b, body, Tt)
-                rec = _record(
-                    frame, q, b, pose, None, limits, 0, "no_data", pts.shape[0], "carry", t0
-                )
-            else:
-                rec = FramePose.without_pose(
-                    frame, "no_data", int(pts.shape[0]), "none", time.perf_counter() - t0
-                )
-            out.append(rec)
-            first = False
-            if on_frame is not None:
-                on_frame(rec)
-            continue
-        obj = ArmObjective(pts, body, Tt, cfg, limits, viewpoints_mm)
-        try:
-            if need_init or q is None:
-                res = search_initial_pose(obj)[0]
-                init = "search"
-            else:
-                res = _fit_warm(obj, q, b, cfg)
-        except (RuntimeError, ValueError) as err:  # a numerical failure: never stop the sequence
-            log.warning(
-                "frame %s: the fit failed (%s); re-initialising on the next frame", frame, err
-            )
-            need_init = True
-            rec = (
-                _record(
-                    frame,
-                    q,
-                    b,
-                    forward_kinematics(q, b, body, Tt),
-                    None,
-                    limits,
-                    0,
-                    "diverged",
-                    pts.shape[0],
-                    init,
-                    t0,
-                )
-                if fitted and q is not None
-                else FramePose.without_pose(
-                    frame, "diverged", int(pts.shape[0]), init, time.perf_counter() - t0
-                )
-            )
-            out.append(rec)
-            first = False
-            if on_frame is not None:
-                on_frame(rec)
-            continue
-        q_new, b_new = res.shoulder_q[0], res.elbow_rad[0]
-        status = res.status[0]
-        if clamp_shoulder and float(terms_outside(res)) > 0:
-            q_new = limits.project(q_new)  # type: ignore[union-attr]  # inside: unchanged anyway
-        if clamp_elbow:
-            b_new = b_new.clamp(lo, hi)
-        changed = not (
-            torch.equal(q_new, res.shoulder_q[0]) and torch.equal(b_new, res.elbow_rad[0])
-        )
-        terms = obj(q_new[None], b_new[None]) if changed else res.terms
-        if status == "diverged":
-            need_init = True  # the next frame starts again from a search
-        else:
-            need_init = False
-        q, b = q_new, b_new
-        fitted = True
-        rec = _record(
-            frame,
-            q,
-            b,
-            terms.pose[0],
-            terms,
-            limits,
-            int(res.iterations[0]),
-            status,
-            pts.shape[0],
-            init,
-            t0,
-        )
-        first = False
+        T = T_world_thorax(frame) if callable(T_world_thorax) else T_world_thorax
+        rec = tracker.step(frame, pts_np, np.asarray(T))
         out.append(rec)
         if on_frame is not None:
             on_frame(rec)
