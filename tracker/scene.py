@@ -46,10 +46,12 @@ __all__ = [
     "DEFAULT_RIG",
     "REPO_ROOT",
     "Placement",
+    "RenderResult",
     "Scene",
     "SceneConfig",
     "load_scene",
     "placement_to_T_world_thorax",
+    "render_scene",
     "save_scene",
     "scene_from_mapping",
 ]
@@ -363,3 +365,86 @@ def save_scene(scene: Scene, path: str | Path) -> None:
         yaml.safe_dump(
             scene.resolved_dict(), f, sort_keys=False, default_flow_style=None, allow_unicode=True
         )
+
+
+@dataclasses.dataclass(frozen=True)
+class RenderResult:
+    """What :func:`render_scene` did: frames rendered and skipped, and frames left from a
+    previous scene (``stale``, only with ``overwrite``)."""
+
+    rendered: tuple[int, ...]
+    skipped: tuple[int, ...]
+    stale: tuple[int, ...]
+
+
+def render_scene(
+    scene: Scene,
+    out_dir: str | Path,
+    frames: Sequence[int] | None = None,
+    *,
+    overwrite: bool = False,
+    depth: bool = True,
+    keep_scene_file: Path | None = None,
+    on_frame: Any = None,
+) -> RenderResult:
+    """Render ``scene`` into a scene folder (:mod:`tracker.scene_dir`), resuming where it stopped.
+
+    Writes the resolved ``scene.yaml`` (unless ``keep_scene_file`` is that folder's own scene
+    file), ``calibration.yaml``, one image (+ depth, labels) per camera and frame, and
+    ``truth.json`` (merged with the frames already there). Frames whose files are all present are
+    skipped unless ``overwrite``; ``truth.json`` is started before the first frame, so an
+    interrupted render resumes without ``overwrite``.
+
+    Args:
+        scene: the scene (:func:`load_scene`).
+        out_dir: the scene folder (created).
+        frames: frames to render (default: all of the scene's).
+        overwrite: re-render frames already there, and accept a folder of another scene.
+        depth: write depth PNGs.
+        keep_scene_file: the scene file the scene came from, kept as written (with comments) when
+            it is the folder's own ``scene.yaml``.
+        on_frame: ``on_frame(frame)`` after each rendered frame (progress bars).
+
+    Raises:
+        ValueError: the folder holds frames of a different scene and ``overwrite`` is false.
+    """
+    from .cameras import write_calibration
+    from .scene_dir import SceneDir
+
+    sd = SceneDir(out_dir)
+    frame_range = list(scene.frames if frames is None else frames)
+    fingerprint = scene.fingerprint()
+    same = sd.truth_fingerprint() == fingerprint
+    stale: list[int] = []
+    if sd.has_frames() and not same:
+        if not overwrite:
+            raise ValueError(
+                f"{sd.root} holds frames of a different scene (or of an unfinished render of one); "
+                "pass --overwrite to re-render, or choose another output folder"
+            )
+        if sd.calibration_yaml.is_file():
+            stale = sorted(set(sd.frames(scene.rig.names[0])) - set(frame_range))
+    own = (
+        keep_scene_file is not None
+        and sd.scene_yaml.is_file()
+        and sd.scene_yaml.resolve() == Path(keep_scene_file).resolve()
+    )
+    if not own:
+        save_scene(scene, sd.scene_yaml)
+    write_calibration(scene.rig, sd.calibration_yaml)
+    cfg = scene.config
+    if not same:  # start this scene's truth (so an interrupted run resumes without overwrite)
+        sd.write_truth([], fps=cfg.fps, merge=False, scene_fingerprint=fingerprint)
+    cams = scene.rig.names
+    todo = [f for f in frame_range if overwrite or not sd.is_frame_done(f, cams, depth=depth)]
+    for f in todo:
+        sd.write_frame(f, scene.render_frame(f), depth=depth, png_compression=cfg.png_compression)
+        if on_frame is not None:
+            on_frame(f)
+    sd.write_truth(scene.truth(frame_range), fps=cfg.fps, merge=True, scene_fingerprint=fingerprint)
+    done = set(todo)
+    return RenderResult(
+        rendered=tuple(todo),
+        skipped=tuple(f for f in frame_range if f not in done),
+        stale=tuple(stale),
+    )

@@ -84,9 +84,7 @@ def render(
 
     from limits.config import ConfigError
 
-    from ..cameras import write_calibration
-    from ..scene import REPO_ROOT, load_scene, save_scene
-    from ..scene_dir import SceneDir
+    from ..scene import REPO_ROOT, load_scene, render_scene
 
     scene_file = scene_file if scene_file is not None else REPO_ROOT / DEFAULT_SCENE
     overrides = list(set_ or []) + ([f"seed={seed}"] if seed is not None else [])
@@ -97,50 +95,33 @@ def render(
         raise typer.Exit(2) from None
     cfg = scene.config
     out_dir = out if out is not None else Path("results") / "scenes" / cfg.name
-    sd = SceneDir(out_dir)
     frame_range = parse_frames(frames, cfg.n_frames)
-
-    fingerprint = scene.fingerprint()
-    same = sd.truth_fingerprint() == fingerprint
-    if sd.has_frames() and not same:
-        if not overwrite:
-            typer.echo(
-                f"error: {out_dir} holds frames of a different scene (or of an unfinished render of "
-                f"one); pass --overwrite to re-render, or choose another --out",
-                err=True,
-            )
-            raise typer.Exit(2)
-        stale = (
-            sorted(set(sd.frames(scene.rig.names[0])) - set(frame_range))
-            if sd.calibration_yaml.is_file()
-            else []
+    bar = tqdm(total=len(frame_range), desc=f"render {cfg.name}", unit="frame", disable=None)
+    try:
+        result = render_scene(
+            scene,
+            out_dir,
+            frame_range,
+            overwrite=overwrite,
+            depth=not no_depth,
+            keep_scene_file=scene_file,
+            on_frame=lambda _: bar.update(1),
         )
-        if stale:
-            typer.echo(
-                f"warning: frames {stale[0]}…{stale[-1]} in {out_dir} belong to the previous scene",
-                err=True,
-            )
-    # A scene file rendered into its own folder is kept as written (with its comments).
-    if not (sd.scene_yaml.is_file() and sd.scene_yaml.resolve() == scene_file.resolve()):
-        save_scene(scene, sd.scene_yaml)
-    write_calibration(scene.rig, sd.calibration_yaml)
-    if not same:  # start this scene's truth (so an interrupted run resumes without --overwrite)
-        sd.write_truth([], fps=cfg.fps, merge=False, scene_fingerprint=fingerprint)
-
-    cams = scene.rig.names
-    todo = [
-        f for f in frame_range if overwrite or not sd.is_frame_done(f, cams, depth=not no_depth)
-    ]
-    skipped = len(frame_range) - len(todo)
-    for f in tqdm(todo, desc=f"render {cfg.name}", unit="frame", disable=None):
-        views = scene.render_frame(f)
-        sd.write_frame(f, views, depth=not no_depth, png_compression=cfg.png_compression)
-    sd.write_truth(
-        scene.truth(list(frame_range)), fps=cfg.fps, merge=True, scene_fingerprint=fingerprint
-    )
+    except ValueError as err:
+        bar.close()
+        typer.echo(f"error: {err}", err=True)
+        raise typer.Exit(2) from None
+    bar.close()
+    if result.stale:
+        typer.echo(
+            f"warning: frames {result.stale[0]}…{result.stale[-1]} in {out_dir} belong to the "
+            "previous scene",
+            err=True,
+        )
     typer.echo(
-        f"{out_dir}: rendered {len(todo)} frame(s), skipped {skipped} already done, "
-        f"{len(cams)} camera(s), frames {frame_range.start}…{frame_range.stop - 1}"
+        f"{out_dir}: rendered {len(result.rendered)} frame(s), skipped {len(result.skipped)} "
+        f"already done, {len(scene.rig.names)} camera(s), frames {frame_range.start}…"
+        f"{frame_range.stop - 1}"
     )
 
 
