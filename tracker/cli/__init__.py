@@ -16,7 +16,14 @@ import typer
 __all__ = ["COMMAND_MODULES", "app", "main"]
 
 #: Modules that add commands to ``armtrack``; each has ``register(app: typer.Typer) -> None``.
-COMMAND_MODULES = ("limits.cli", "tracker.cli.render", "tracker.cli.stereo", "tracker.cli.demo", "tracker.cli.track")
+COMMAND_MODULES = (
+    "limits.cli",
+    "tracker.cli.render",
+    "tracker.cli.stereo",
+    "tracker.cli.demo",
+    "tracker.cli.track",
+    "tracker.cli.batch",
+)
 
 app = typer.Typer(
     name="armtrack",
@@ -28,8 +35,13 @@ app = typer.Typer(
 
 
 @app.callback()
-def _root(verbose: bool = typer.Option(False, "--verbose", "-v", help="Log progress details.")) -> None:
-    logging.basicConfig(level=logging.INFO if verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+def _root(
+    verbose: bool = typer.Option(False, "--verbose", "-v", help="Log progress details."),
+) -> None:
+    logging.basicConfig(
+        level=logging.INFO if verbose else logging.WARNING,
+        format="%(levelname)s %(name)s: %(message)s",
+    )
 
 
 for _name in COMMAND_MODULES:
