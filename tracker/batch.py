@@ -12,7 +12,8 @@ then writes the summary (:func:`write_summary`). Layout of the RUNS folder::
     RUNS/scenes/<id>/           a rendered scene folder (tracker.scene_dir)
     RUNS/clouds/<id>/           <frame:06d>.ply per frame
     RUNS/runs/<id>/             poses.json, metrics.json, track_config.yaml
-    RUNS/<kind>/<id>/result.json  status (done | failed), error, traceback, attempts, seconds
+    RUNS/<kind>/<id>/result.json  status (done | failed), error, traceback, attempts, seconds,
+                                the resolved inputs (spec) and the ids of the tasks it used
     RUNS/<kind>/<id>/run.log    the task's log
     RUNS/summary.csv            one row per run: labels, status, metrics (deterministic)
     RUNS/timings.csv            seconds per stage of each run (render, stereo, fit)
@@ -331,6 +332,8 @@ def _result_doc(
         "seconds": seconds,
         "info": dict(info),
         "label": dict(task["label"]),
+        "deps": list(task["deps"]),
+        "spec": task["spec"],
         "code_version": code_version(),
         "host": socket.gethostname(),
         "pid": os.getpid(),

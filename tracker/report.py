@@ -3,17 +3,10 @@
 ``armtrack batch EXPERIMENT.yaml -o RUNS/`` tracks many (scene, setting) pairs and writes a RUNS
 folder; :func:`build_report` turns it (finished or partly finished) into ``RUNS/report.md``,
 ``RUNS/report.html`` (self-contained: figures embedded as base64 PNGs) and the figures under
-``RUNS/report/``. The layout read (written by the batch runner):
-
-* ``summary.csv`` — one row per run: ``run_id, scene, motion, rig, noise_sigma, seed, setting``,
-  one column per override key of the experiment (e.g. ``fit.prior``), ``status``
-  (``done`` / ``failed`` / ``pending``), the metrics of :data:`METRIC_COLUMNS` (empty unless done)
-  and ``error`` (``"Type: message"`` for failed runs);
-* ``timings.csv`` — per run: the seconds and frames of the shared render and stereo tasks of its
-  scene (0 s when pre-rendered or cached), the fit seconds, frames and rate, and the attempts;
-* ``experiment.yaml`` — the experiment (``name:`` and ``description:`` at the top level);
-* ``runs/<run_id>/metrics.json`` — :func:`tracker.track.sequence_metrics` output with
-  ``per_frame`` lists (errors in degrees and millimetres per tracked frame).
+``RUNS/report/``. The report is split in three modules: :mod:`tracker.report_data` reads the RUNS
+folder (its layout is described there; :func:`read_runs`, :class:`Runs`, :class:`Run`,
+:class:`Timing` and :class:`ReportError` are re-exported here), :mod:`tracker.report_figures`
+draws the figures, and this module aggregates, compares settings and writes the markdown and HTML.
 
 Conventions. A *condition* is everything but the setting: (scene, motion, rig, noise σ, seed);
 comparisons between settings are paired per condition (the same scene tracked with the baseline
@@ -24,25 +17,33 @@ improvement. Settings are listed baseline first, then by name; motions and scene
 output depends only on the inputs (no timestamps), so rebuilding gives identical files.
 
 This module imports neither torch nor open3d at import time; matplotlib is imported inside the
-figure functions. Writing goes through :func:`limits.fileio.atomic_write` (imported when writing).
+figure functions (:mod:`tracker.report_figures`). Writing goes through
+:func:`limits.fileio.atomic_write` (imported when writing).
 """
 
 from __future__ import annotations
 
 import base64
-import csv
 import html
-import io
-import json
-import logging
 import math
 import re
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
+from tracker.report_data import (
+    METRIC_COLUMNS,
+    STAGES,
+    ReportError,
+    Run,
+    Runs,
+    Timing,
+    nanmean,
+    nanmedian,
+    read_runs,
+)
+from tracker.report_figures import errors_figure, inverted_figure, speed_figure, twist_figure
 
 __all__ = [
     "DEFAULT_TOLERANCES",
@@ -57,42 +58,7 @@ __all__ = [
     "read_runs",
 ]
 
-log = logging.getLogger(__name__)
 
-#: Columns of ``summary.csv`` before the override keys, in order.
-LEADING_COLUMNS = ("run_id", "scene", "motion", "rig", "noise_sigma", "seed", "setting")
-#: Metric columns of ``summary.csv`` (after ``status``); empty for failed and pending runs.
-METRIC_COLUMNS = (
-    "frames",
-    "inverted_fraction",
-    "inverted_fraction_flexed",
-    "twist_error_deg_median",
-    "twist_error_deg_p95",
-    "twist_error_deg_median_flexed",
-    "elbow_error_mm_median",
-    "wrist_error_mm_median",
-    "wrist_error_mm_p95",
-    "elbow_flexion_error_deg_median",
-)
-STATUSES = ("done", "failed", "pending")
-TIMING_COLUMNS = (
-    "render_s",
-    "render_frames",
-    "stereo_s",
-    "stereo_frames",
-    "fit_s",
-    "fit_frames",
-    "fit_fps",
-    "attempts",
-)
-PER_FRAME_KEYS = (
-    "frame",
-    "twist_error_deg",
-    "elbow_error_mm",
-    "wrist_error_mm",
-    "elbow_flexion_deg",
-    "true_elbow_flexion_deg",
-)
 #: Changes vs the baseline smaller than these count as "no clear change" (per compared metric).
 DEFAULT_TOLERANCES: Mapping[str, float] = {
     "inverted_fraction": 1.0,  # percentage points
@@ -113,93 +79,6 @@ _FIGURES = (
     "twist_vs_flexion.png",
     "speed_by_stage.png",
 )
-_FLEXED_DEG = 30.0  # the flexed-frame threshold of sequence_metrics (for the scatter's marker line)
-
-
-class ReportError(ValueError):
-    """A RUNS folder cannot be reported on (missing or corrupt ``summary.csv``); says how to fix."""
-
-
-@dataclass(frozen=True)
-class Timing:
-    """One run's row of ``timings.csv`` (seconds; NaN where empty)."""
-
-    render_s: float
-    render_frames: float
-    stereo_s: float
-    stereo_frames: float
-    fit_s: float
-    fit_frames: float
-    fit_fps: float
-    attempts: float
-
-    def seconds_per_frame(self, stage: str) -> float:
-        """Seconds per frame of ``stage`` (``render``, ``stereo``, ``fit``); 0 for a cached task."""
-        s, n = getattr(self, f"{stage}_s"), getattr(self, f"{stage}_frames")
-        if s == 0.0:
-            return 0.0
-        return s / n if n > 0 else math.nan
-
-
-@dataclass(frozen=True)
-class Run:
-    """One row of ``summary.csv`` with its timings and per-frame errors (when available).
-
-    Attributes:
-        metrics: every :data:`METRIC_COLUMNS` value (NaN where empty); fractions in [0, 1],
-            errors in degrees / millimetres.
-        overrides: the experiment's override values of this run, ``(key, value)`` pairs.
-        per_frame: ``metrics.json``'s ``per_frame`` lists as float arrays, or None when the file
-            is missing or unreadable (``per_frame_problem`` says why).
-    """
-
-    run_id: str
-    scene: str
-    motion: str
-    rig: str
-    noise_sigma: str
-    seed: str
-    setting: str
-    status: str
-    metrics: Mapping[str, float]
-    error: str = ""
-    overrides: tuple[tuple[str, str], ...] = ()
-    timing: Timing | None = None
-    per_frame: Mapping[str, np.ndarray] | None = None
-    per_frame_problem: str = ""
-
-    @property
-    def condition(self) -> tuple[str, str, str, str, str]:
-        """The pairing key (all but the setting): ``(scene, motion, rig, noise_sigma, seed)``."""
-        return (self.scene, self.motion, self.rig, self.noise_sigma, self.seed)
-
-
-@dataclass(frozen=True)
-class Runs:
-    """A parsed RUNS folder: the experiment's name and description, runs sorted by ``run_id``."""
-
-    runs_dir: Path
-    name: str
-    description: str
-    override_keys: tuple[str, ...]
-    runs: tuple[Run, ...]
-    warnings: tuple[str, ...] = ()
-
-    def settings(self, baseline: str | None = None) -> list[str]:
-        """The settings, ``baseline`` first (when present), then by name."""
-        names = sorted({r.setting for r in self.runs})
-        if baseline in names:
-            names.remove(baseline)
-            names.insert(0, baseline)
-        return names
-
-    def motions(self) -> list[str]:
-        """The motions, by name."""
-        return sorted({r.motion for r in self.runs})
-
-    def count(self, status: str) -> int:
-        """How many runs have ``status``."""
-        return sum(r.status == status for r in self.runs)
 
 
 @dataclass(frozen=True)
@@ -225,212 +104,7 @@ class Comparison:
 
 
 # --------------------------------------------------------------------------------------------
-# Reading
-
-
-def _fix_hint(runs_dir: Path) -> str:
-    return (
-        f"run `armtrack report {runs_dir}` to rebuild summary.csv from the run folders "
-        f"(runs/<run_id>/), or re-run `armtrack batch` with `-o {runs_dir}`"
-    )
-
-
-def _float(text: str | None, what: str) -> float:
-    text = (text or "").strip()
-    if not text:
-        return math.nan
-    try:
-        return float(text)
-    except ValueError:
-        raise ValueError(f"{what}: expected a number or nothing, got {text!r}") from None
-
-
-def _read_csv(path: Path) -> tuple[list[str], list[list[str]]]:
-    with open(path, newline="", encoding="utf-8") as f:
-        rows = list(csv.reader(f))
-    rows = [r for r in rows if r]  # blank lines
-    if not rows:
-        raise ValueError("the file is empty (no header)")
-    header = [h.strip() for h in rows[0]]
-    for i, r in enumerate(rows[1:], start=2):
-        if len(r) != len(header):
-            raise ValueError(
-                f"line {i} has {len(r)} fields, the header has {len(header)} (truncated write?)"
-            )
-    return header, rows[1:]
-
-
-def _read_summary(path: Path, runs_dir: Path) -> tuple[tuple[str, ...], list[dict[str, str]]]:
-    if not path.is_file():
-        raise ReportError(
-            f"no summary.csv in {runs_dir}: expected {path}, which `armtrack batch` writes; "
-            + _fix_hint(runs_dir)
-        )
-    try:
-        header, rows = _read_csv(path)
-    except (ValueError, csv.Error, UnicodeDecodeError) as e:
-        raise ReportError(f"{path} is corrupt: {e}; " + _fix_hint(runs_dir)) from e
-    required = (*LEADING_COLUMNS, "status", *METRIC_COLUMNS, "error")
-    missing = [c for c in required if c not in header]
-    if missing:
-        raise ReportError(
-            f"{path} is corrupt: expected columns {', '.join(required)} (overrides between "
-            f"'setting' and 'status'), missing {', '.join(missing)}; " + _fix_hint(runs_dir)
-        )
-    if len(set(header)) != len(header):
-        raise ReportError(f"{path} is corrupt: duplicate column names; " + _fix_hint(runs_dir))
-    overrides = tuple(header[header.index("setting") + 1 : header.index("status")])
-    records = [dict(zip(header, r, strict=True)) for r in rows]
-    seen: set[str] = set()
-    for i, rec in enumerate(records, start=2):
-        rid, status = rec["run_id"].strip(), rec["status"].strip()
-        if not rid:
-            raise ReportError(f"{path} is corrupt: line {i} has no run_id; " + _fix_hint(runs_dir))
-        if rid in seen:
-            raise ReportError(
-                f"{path} is corrupt: run_id {rid!r} appears twice; " + _fix_hint(runs_dir)
-            )
-        seen.add(rid)
-        if status not in STATUSES:
-            raise ReportError(
-                f"{path} is corrupt: line {i} (run {rid!r}): expected status one of "
-                f"{', '.join(STATUSES)}, got {status!r}; " + _fix_hint(runs_dir)
-            )
-    return overrides, records
-
-
-def _read_timings(path: Path, warnings: list[str]) -> dict[str, Timing]:
-    if not path.is_file():
-        warnings.append("timings.csv is missing: the speed table and figure are left out.")
-        return {}
-    try:
-        header, rows = _read_csv(path)
-        missing = [c for c in ("run_id", *TIMING_COLUMNS) if c not in header]
-        if missing:
-            raise ValueError(f"missing columns {', '.join(missing)}")
-        out: dict[str, Timing] = {}
-        for i, r in enumerate(rows, start=2):
-            rec = dict(zip(header, r, strict=True))
-            out[rec["run_id"].strip()] = Timing(
-                **{c: _float(rec[c], f"line {i}, column {c}") for c in TIMING_COLUMNS}
-            )
-        return out
-    except (ValueError, csv.Error, UnicodeDecodeError) as e:
-        warnings.append(
-            f"timings.csv is unreadable ({e}): the speed table and figure are left out."
-        )
-        return {}
-
-
-def _read_per_frame(path: Path) -> tuple[dict[str, np.ndarray] | None, str]:
-    if not path.is_file():
-        return None, "metrics.json is missing"
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-        pf = data["per_frame"]
-        arrays = {k: np.asarray(pf[k], dtype=np.float64).reshape(-1) for k in PER_FRAME_KEYS}
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-        return None, f"metrics.json is unreadable ({type(e).__name__})"
-    except (KeyError, TypeError, ValueError) as e:
-        return None, f"metrics.json has no usable per_frame ({type(e).__name__}: {e})"
-    if len({len(a) for a in arrays.values()}) != 1:
-        return None, "metrics.json's per_frame lists differ in length"
-    return arrays, ""
-
-
-def _read_experiment(path: Path, runs_dir: Path, warnings: list[str]) -> tuple[str, str]:
-    name, desc = runs_dir.name, ""
-    if not path.is_file():
-        warnings.append("experiment.yaml is missing: the folder name stands in for the name.")
-        return name, desc
-    import yaml
-
-    try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, yaml.YAMLError) as e:
-        warnings.append(f"experiment.yaml is unreadable ({type(e).__name__}).")
-        return name, desc
-    if isinstance(data, dict):
-        name = str(data.get("name") or name)
-        desc = str(data.get("description") or "").strip()
-    return name, desc
-
-
-def read_runs(runs_dir: str | Path) -> Runs:
-    """Parse a RUNS folder written by ``armtrack batch`` (finished or partly finished).
-
-    Failed and pending rows are kept (with NaN metrics); a done run whose ``metrics.json`` is
-    missing or unreadable keeps its summary metrics and has ``per_frame=None`` with the reason in
-    ``per_frame_problem``. A missing or unreadable ``timings.csv`` or ``experiment.yaml`` is noted
-    in :attr:`Runs.warnings`, not raised.
-
-    Args:
-        runs_dir: the RUNS folder.
-
-    Returns:
-        The :class:`Runs`, runs sorted by ``run_id``.
-
-    Raises:
-        ReportError: ``summary.csv`` is missing or corrupt (unparsable, missing columns, ragged or
-            duplicate rows, unknown status, non-numeric metric); the message names the fix.
-
-    Example:
-        >>> read_runs("/nonexistent/RUNS")  # doctest: +IGNORE_EXCEPTION_DETAIL
-        Traceback (most recent call last):
-        ReportError: no summary.csv in /nonexistent/RUNS ...
-    """
-    runs_dir = Path(runs_dir)
-    summary = runs_dir / "summary.csv"
-    if runs_dir.exists() and not runs_dir.is_dir():
-        raise ReportError(f"{runs_dir} is not a folder: expected a RUNS folder of `armtrack batch`")
-    override_keys, records = _read_summary(summary, runs_dir)
-    warnings: list[str] = []
-    timings = _read_timings(runs_dir / "timings.csv", warnings)
-    name, desc = _read_experiment(runs_dir / "experiment.yaml", runs_dir, warnings)
-    runs = []
-    for i, rec in enumerate(records, start=2):
-        rid = rec["run_id"].strip()
-        try:
-            metrics = {c: _float(rec[c], f"line {i}, column {c}") for c in METRIC_COLUMNS}
-        except ValueError as e:
-            raise ReportError(f"{summary} is corrupt: {e}; " + _fix_hint(runs_dir)) from e
-        status = rec["status"].strip()
-        per_frame, problem = None, ""
-        if status == "done":
-            per_frame, problem = _read_per_frame(runs_dir / "runs" / rid / "metrics.json")
-            if problem:
-                warnings.append(f"run {rid}: {problem}; it is left out of the per-frame figures.")
-        runs.append(
-            Run(
-                run_id=rid,
-                **{c: rec[c].strip() for c in LEADING_COLUMNS[1:]},
-                status=status,
-                metrics=metrics,
-                error=" ".join(rec["error"].split()),
-                overrides=tuple((k, rec[k].strip()) for k in override_keys),
-                timing=timings.get(rid),
-                per_frame=per_frame,
-                per_frame_problem=problem,
-            )
-        )
-    runs.sort(key=lambda r: r.run_id)
-    for w in warnings:
-        log.warning("%s: %s", runs_dir, w)
-    return Runs(runs_dir, name, desc, override_keys, tuple(runs), tuple(warnings))
-
-
-# --------------------------------------------------------------------------------------------
 # Aggregation
-
-
-def _nanmean(values: Iterable[float]) -> float:
-    a = np.asarray([v for v in values if math.isfinite(v)], dtype=np.float64)
-    return float(a.mean()) if a.size else math.nan
-
-
-def _nanmedian(values: Iterable[float]) -> float:
-    a = np.asarray([v for v in values if math.isfinite(v)], dtype=np.float64)
-    return float(np.median(a)) if a.size else math.nan
 
 
 def _fit_rate(runs: Sequence[Run]) -> float:
@@ -443,7 +117,7 @@ def _fit_rate(runs: Sequence[Run]) -> float:
 
 def _value(runs: Sequence[Run], key: str) -> float:
     """The value of one condition × setting: the mean over its done runs (usually one)."""
-    return _nanmean(r.metrics[key] for r in runs)
+    return nanmean(r.metrics[key] for r in runs)
 
 
 def compare_settings(
@@ -483,7 +157,7 @@ def compare_settings(
             tried = [c for c in conds if (c, setting) in present or (c, baseline) in present]
             deltas, verdicts = {}, {}
             for key, _label, _unit, scale, _dec in _PAIRED:
-                d = _nanmean(
+                d = nanmean(
                     scale * (_value(done[(c, setting)], key) - _value(done[(c, baseline)], key))
                     for c in pairs
                 )
@@ -688,13 +362,13 @@ def _setting_table(doc: _Doc, runs: Runs, settings: Sequence[str]) -> None:
                 str(len(d)),
                 str(sum(r.status == "failed" for r in rs)),
                 str(sum(r.status == "pending" for r in rs)),
-                _fmt(100 * _nanmean(m["inverted_fraction"]), 1),
-                _fmt(100 * _nanmean(m["inverted_fraction_flexed"]), 1),
-                _fmt(_nanmedian(m["twist_error_deg_median"]), 2),
-                _fmt(_nanmedian(m["twist_error_deg_median_flexed"]), 2),
-                _fmt(_nanmedian(m["elbow_error_mm_median"]), 2),
-                _fmt(_nanmedian(m["wrist_error_mm_median"]), 2),
-                _fmt(_nanmedian(m["wrist_error_mm_p95"]), 2),
+                _fmt(100 * nanmean(m["inverted_fraction"]), 1),
+                _fmt(100 * nanmean(m["inverted_fraction_flexed"]), 1),
+                _fmt(nanmedian(m["twist_error_deg_median"]), 2),
+                _fmt(nanmedian(m["twist_error_deg_median_flexed"]), 2),
+                _fmt(nanmedian(m["elbow_error_mm_median"]), 2),
+                _fmt(nanmedian(m["wrist_error_mm_median"]), 2),
+                _fmt(nanmedian(m["wrist_error_mm_p95"]), 2),
                 _fmt(_fit_rate(d), 1),
             ]
         )
@@ -721,8 +395,8 @@ def _motion_tables(doc: _Doc, runs: Runs, settings: Sequence[str]) -> None:
     doc.h(2, "Per motion and setting")
     doc.p("A cell marked (k/n done) has only k of its n runs done.")
     for title, key, scale, agg in (
-        ("Inverted frames, mean over scenes (%)", "inverted_fraction", 100.0, _nanmean),
-        ("Wrist error, median of the runs' medians (mm)", "wrist_error_mm_median", 1.0, _nanmedian),
+        ("Inverted frames, mean over scenes (%)", "inverted_fraction", 100.0, nanmean),
+        ("Wrist error, median of the runs' medians (mm)", "wrist_error_mm_median", 1.0, nanmedian),
     ):
         rows = []
         for motion in runs.motions():
@@ -805,13 +479,10 @@ def _speed_section(doc: _Doc, runs: Runs, settings: Sequence[str]) -> None:
         t = [r.timing for r in runs.runs if r.setting == s and r.status == "done" and r.timing]
         rows.append(
             [f"`{s}`", str(len(t))]
-            + [_fmt(_nanmean(x.seconds_per_frame(st) for x in t), 3) for st in _STAGES]
-            + [_fmt(_nanmean(x.attempts for x in t), 2)]
+            + [_fmt(nanmean(x.seconds_per_frame(st) for x in t), 3) for st in STAGES]
+            + [_fmt(nanmean(x.attempts for x in t), 2)]
         )
-    doc.table(["setting", "runs", *(f"{st} (s/frame)" for st in _STAGES), "attempts (mean)"], rows)
-
-
-_STAGES = ("render", "stereo", "fit")
+    doc.table(["setting", "runs", *(f"{st} (s/frame)" for st in STAGES), "attempts (mean)"], rows)
 
 
 def _problems_section(doc: _Doc, runs: Runs) -> None:
@@ -840,186 +511,6 @@ def _problems_section(doc: _Doc, runs: Runs) -> None:
     if other:
         doc.h(2, "Notes")
         doc.ul(other)
-
-
-# --------------------------------------------------------------------------------------------
-# Figures (matplotlib, Agg; each returns PNG bytes or None when there is nothing to draw)
-
-
-def _plt() -> Any:
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def _png(fig: Any) -> bytes:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=90, bbox_inches="tight", metadata={"Software": None})
-    _plt().close(fig)
-    return buf.getvalue()
-
-
-def _colours(settings: Sequence[str]) -> dict[str, Any]:
-    import matplotlib
-
-    cmap = matplotlib.colormaps["tab10"]
-    return {s: cmap(i % 10) for i, s in enumerate(settings)}
-
-
-def _pooled(runs: Runs, setting: str, key: str) -> np.ndarray:
-    parts = [
-        r.per_frame[key]
-        for r in runs.runs
-        if r.setting == setting and r.status == "done" and r.per_frame is not None
-    ]
-    return np.concatenate(parts) if parts else np.zeros(0)
-
-
-def _errors_figure(runs: Runs, settings: Sequence[str]) -> bytes | None:
-    data = {
-        k: [_pooled(runs, s, k) for s in settings]
-        for k in ("twist_error_deg", "elbow_error_mm", "wrist_error_mm")
-    }
-    if not any(a.size for a in data["twist_error_deg"]):
-        return None
-    plt = _plt()
-    colours = _colours(settings)
-    fig, axes = plt.subplots(1, 3, figsize=(4.0 * 3, 3.6))
-    for ax, (key, label) in zip(
-        axes,
-        (
-            ("twist_error_deg", "twist error (°)"),
-            ("elbow_error_mm", "elbow error (mm)"),
-            ("wrist_error_mm", "wrist error (mm)"),
-        ),
-        strict=True,
-    ):
-        vals = [a[np.isfinite(a)] for a in data[key]]
-        pos = [i for i, v in enumerate(vals) if v.size]
-        bp = ax.boxplot(
-            [vals[i] for i in pos],
-            positions=pos,
-            widths=0.6,
-            patch_artist=True,
-            flierprops={"markersize": 2, "alpha": 0.4},
-            medianprops={"color": "k"},
-        )
-        for patch, i in zip(bp["boxes"], pos, strict=True):
-            patch.set_facecolor(colours[settings[i]])
-            patch.set_alpha(0.7)
-        ax.set_xticks(range(len(settings)), settings, rotation=20, fontsize=9)
-        ax.set_xlim(-0.6, len(settings) - 0.4)
-        ax.set_ylabel(label)
-        ax.set_xlabel("setting")
-        ax.grid(axis="y", alpha=0.3)
-    axes[0].axhline(90, color="0.5", lw=0.8, ls="--")
-    fig.suptitle("Per-frame errors, pooled over the done runs of each setting", fontsize=10)
-    return _png(fig)
-
-
-def _inverted_figure(runs: Runs, settings: Sequence[str]) -> bytes | None:
-    groups = [*runs.motions(), "all"]
-    values = np.full((len(settings), len(groups)), np.nan)
-    for i, s in enumerate(settings):
-        for j, g in enumerate(groups):
-            d = [
-                r.metrics["inverted_fraction"]
-                for r in runs.runs
-                if r.setting == s and r.status == "done" and g in ("all", r.motion)
-            ]
-            values[i, j] = 100 * _nanmean(d)
-    if not np.isfinite(values).any():
-        return None
-    plt = _plt()
-    colours = _colours(settings)
-    fig, ax = plt.subplots(figsize=(max(5.0, 1.3 * len(groups) + 2), 3.6))
-    width = 0.8 / len(settings)
-    x = np.arange(len(groups))
-    for i, s in enumerate(settings):
-        xi = x + (i - (len(settings) - 1) / 2) * width
-        ax.bar(xi, np.nan_to_num(values[i]), width, color=colours[s], label=s)
-        for xv, v in zip(xi, values[i], strict=True):
-            text = f"{v:.0f}" if math.isfinite(v) else "n/a"
-            ax.annotate(text, (xv, np.nan_to_num(v)), ha="center", va="bottom", fontsize=7)
-    ax.set_xticks(x, groups)
-    ax.set_xlabel("motion")
-    ax.set_ylabel("inverted frames, mean over runs (%)")
-    ax.set_ylim(0, max(5.0, float(np.nanmax(values)) * 1.15))
-    ax.legend(title="setting", fontsize=8, loc="upper left", bbox_to_anchor=(1.0, 1.0))
-    ax.grid(axis="y", alpha=0.3)
-    ax.set_title("Inverted-frame rate per setting and motion", fontsize=10)
-    return _png(fig)
-
-
-def _twist_figure(runs: Runs, settings: Sequence[str]) -> bytes | None:
-    pts = {
-        s: (_pooled(runs, s, "true_elbow_flexion_deg"), _pooled(runs, s, "twist_error_deg"))
-        for s in settings
-    }
-    allx = np.concatenate([p[0] for p in pts.values()])
-    allx = allx[np.isfinite(allx)]
-    if not allx.size:
-        return None
-    plt = _plt()
-    colours = _colours(settings)
-    lo, hi = math.floor(allx.min() / 10) * 10, math.ceil(allx.max() / 10) * 10
-    edges = np.arange(lo, max(hi, lo + 10) + 10, 10.0)
-    fig, ax = plt.subplots(figsize=(7.0, 4.2))
-    for s in settings:
-        x, y = pts[s]
-        ok = np.isfinite(x) & np.isfinite(y)
-        x, y = x[ok], y[ok]
-        if not x.size:
-            continue
-        ax.scatter(x, y, s=6, alpha=0.35, color=colours[s], rasterized=True, lw=0)
-        idx = np.digitize(x, edges) - 1
-        centres, med = [], []
-        for b in range(len(edges) - 1):
-            sel = idx == b
-            if sel.any():
-                centres.append(0.5 * (edges[b] + edges[b + 1]))
-                med.append(float(np.median(y[sel])))
-        ax.plot(centres, med, "o-", color=colours[s], ms=4, lw=1.8, label=f"{s} (binned median)")
-    ax.axhline(90, color="0.5", lw=0.8, ls="--")
-    ax.axvline(_FLEXED_DEG, color="0.7", lw=0.8, ls=":")
-    ax.set_xlabel("true elbow flexion (°)")
-    ax.set_ylabel("twist error (°)")
-    ax.set_ylim(0, 180)
-    ax.legend(fontsize=8)
-    ax.grid(alpha=0.3)
-    ax.set_title("Twist error against true elbow flexion (per frame, 10° bins)", fontsize=10)
-    return _png(fig)
-
-
-def _speed_figure(runs: Runs, settings: Sequence[str]) -> bytes | None:
-    values = np.zeros((len(_STAGES), len(settings)))
-    for j, s in enumerate(settings):
-        t = [r.timing for r in runs.runs if r.setting == s and r.status == "done" and r.timing]
-        for i, st in enumerate(_STAGES):
-            values[i, j] = _nanmean(x.seconds_per_frame(st) for x in t)
-    if not np.isfinite(values).any():
-        return None
-    values = np.nan_to_num(values)
-    plt = _plt()
-    fig, ax = plt.subplots(figsize=(max(5.0, 1.1 * len(settings) + 2), 3.6))
-    x = np.arange(len(settings))
-    bottom = np.zeros(len(settings))
-    for i, (st, colour) in enumerate(zip(_STAGES, ("#8da0cb", "#66c2a5", "#fc8d62"), strict=True)):
-        ax.bar(x, values[i], 0.6, bottom=bottom, color=colour, label=st)
-        bottom += values[i]
-    for xi, total in zip(x, bottom, strict=True):
-        ax.annotate(f"{total:.3f}", (xi, total), ha="center", va="bottom", fontsize=7)
-    ax.set_xticks(x, settings, rotation=20, fontsize=9)
-    ax.set_xlabel("setting")
-    ax.set_ylabel("seconds per frame, mean over runs (s)")
-    ax.set_ylim(0, max(float(bottom.max()) * 1.15, 1e-3))
-    ax.legend(title="stage", fontsize=8, loc="upper left", bbox_to_anchor=(1.0, 1.0))
-    ax.grid(axis="y", alpha=0.3)
-    ax.set_title("Time per frame by stage", fontsize=10)
-    return _png(fig)
 
 
 # --------------------------------------------------------------------------------------------
@@ -1084,7 +575,7 @@ def build_report(
     }
     if runs.runs:
         for name, fn in zip(
-            _FIGURES, (_errors_figure, _inverted_figure, _twist_figure, _speed_figure), strict=True
+            _FIGURES, (errors_figure, inverted_figure, twist_figure, speed_figure), strict=True
         ):
             png = fn(runs, settings)
             if png is not None:
