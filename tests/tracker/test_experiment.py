@@ -170,3 +170,16 @@ def test_bundled_experiment_validates() -> None:
     settings = {t.label["setting"] for t in plan.runs}
     assert {"none", "elbow", "shoulder", "both"} <= settings
     assert {t.label["motion"] for t in plan.runs} >= {"inverted_arm", "reach"}
+
+
+def test_readme_example_is_a_valid_experiment(tmp_path: Path) -> None:
+    readme = (REPO / "README.md").read_text(encoding="utf-8")
+    section = readme.split("## Experiments at scale", 1)[1]
+    block = section.split("```yaml\n", 1)[1].split("```", 1)[0]
+    p = tmp_path / "readme_example.yaml"
+    p.write_text(block, encoding="utf-8")
+    plan = plan_experiment(load_experiment(p), REPO / "readme_example.yaml")
+    scenes = {t.label["scene"] for t in plan.runs}
+    assert {"inverted_arm", "reach", "wave"} <= scenes
+    assert len(scenes) == 3 + 2 * 2 * 2  # listed + generated (rigs × noise × seeds)
+    assert len({t.label["setting"] for t in plan.runs}) == 2 * 4
