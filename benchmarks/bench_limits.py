@@ -8,7 +8,9 @@ Each figure stands beside a plain baseline measured in the same run where one ex
 * ``contains`` — the model's lookup grid (:meth:`JointLimitModel.contains`) vs the exact field
   (``model.level(q) >= 0``, every primitive) vs the nearest-neighbour baseline's ``contains``,
   on ``--n`` uniform quaternions (default 2 000 000); the grid and the exact answers must agree;
-* ``penalty+grad`` — ``model.penalty(q).sum().backward()``; reference: the penalty without grad;
+* ``penalty+grad`` — ``model.penalty(q).sum().backward()`` (``--n-penalty`` uniform
+  quaternions), also with ``check=False`` (the unchecked fast path, same gradient); reference:
+  the penalty without grad;
 * ``project`` — on invalid poses (``--n-project``, uniform rejected by the model) vs the
   nearest-neighbour and swing-twist-cone baselines' clamps;
 * ``distance_deg`` — on ``--n-project`` uniform poses (no baseline computes a distance).
@@ -170,6 +172,20 @@ def main(argv: list[str] | None = None) -> int:
         len(qp),
         t_pg,
         finite=bool(torch.isfinite(grad).all()),
+    )
+
+    def pen_grad_unchecked() -> torch.Tensor:
+        x = qp.clone().requires_grad_(True)
+        model.penalty(x, check=False).sum().backward()
+        return x.grad
+
+    t_pgu, grad_u = best_of(pen_grad_unchecked, args.repeat)
+    row(
+        "penalty+grad",
+        "model penalty(check=False) + backward",
+        len(qp),
+        t_pgu,
+        max_grad_difference=float((grad_u - grad).abs().max()),
     )
     t_p, _ = best_of(lambda: model.penalty(qp), args.repeat)
     row("penalty", "model penalty, no grad (reference)", len(qp), t_p)

@@ -16,14 +16,17 @@ Evaluation is chunked so that memory stays bounded for any batch size.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
 import torch
+import torch.autograd.forward_ad as fwAD
 
 __all__ = ["BlobField", "blob_level", "blob_level_and_grad"]
 
 _CHUNK = 1 << 16
+_FAST_CHUNK = 2048  # rows per block of the fused path: a (2048, P) float64 block stays in cache
 
 
 def _activations(
@@ -66,16 +69,129 @@ class _BlobLevel(torch.autograd.Function):
         return gx, gc, ge, None
 
 
+def _tables(
+    centres: torch.Tensor, radii: torch.Tensor, k: float
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The primitives as two small matrices for the fused path (no gradient flows through them).
+
+    ``W (5, P)``: ``a_i(x) = [x, |x|², 1] @ W[:, i]`` — the activations as one matrix product;
+    ``G (P, 5)``: rows ``(s_i c_i, s_i, 1)`` with ``s_i = 2k / e_i²``, so that for unnormalised
+    softmax weights ``E (n, P)`` the product ``E @ G`` holds ``Σ E_i s_i c_i``, ``Σ E_i s_i`` and
+    ``Σ E_i`` (the gradient's numerators and the normaliser).
+    """
+    c, e = centres.detach(), radii.detach()
+    inv = k / (e * e)
+    w = torch.cat(
+        (2.0 * c * inv[:, None], -inv[:, None], (k - inv * (c * c).sum(-1))[:, None]), -1
+    ).T.contiguous()
+    s = 2.0 * inv
+    g = torch.cat((c * s[:, None], s[:, None], torch.ones_like(s)[:, None]), -1).contiguous()
+    return w, g
+
+
+def _fused_level(
+    flat: torch.Tensor, w: torch.Tensor, g: torch.Tensor, with_grad: bool
+) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """``lse (n,)`` and, when asked, ``∇lse (n, 3)`` at flat points ``(n, 3)``, in small blocks.
+
+    Each block of ``_FAST_CHUNK`` rows makes one ``(rows, P)`` activation matrix that stays in the
+    CPU cache: two matrix products, a row maximum, one in-place ``exp``, then a row sum (no
+    gradient) or one product with ``G`` (value and gradient together).
+    Values equal :func:`_activations` + ``logsumexp`` to rounding (the same sums, reordered).
+    """
+    n = flat.shape[0]
+    if n <= _FAST_CHUNK:  # one block: no preallocated outputs (small batches are op-bound)
+        return _fused_block(flat, w, g, with_grad)
+    lse = flat.new_empty(n)
+    grad = flat.new_empty(n, 3) if with_grad else None
+    for s in range(0, n, _FAST_CHUNK):
+        ls, gs = _fused_block(flat[s : s + _FAST_CHUNK], w, g, with_grad)
+        lse[s : s + ls.shape[0]] = ls
+        if grad is not None:
+            grad[s : s + ls.shape[0]] = gs
+    return lse, grad
+
+
+def _fused_block(
+    xs: torch.Tensor, w: torch.Tensor, g: torch.Tensor, with_grad: bool
+) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """One block of :func:`_fused_level`: ``a = W₄ + x W₀₋₂ + |x|² W₃`` in two in-place products."""
+    a = torch.addmm(w[4], xs, w[:3])  # (rows, P)
+    a.addmm_((xs * xs).sum(-1, keepdim=True), w[3:4])
+    # a log-sum-exp by hand: torch.logsumexp's guards against infinite rows cost more ops, and
+    # every activation is finite here
+    m = a.amax(-1, keepdim=True)
+    ex = a.sub_(m).exp_()  # unnormalised softmax weights, max 1 per row
+    if not with_grad:
+        return (m + torch.log(ex.sum(-1, keepdim=True)))[:, 0], None
+    mom = ex @ g  # (rows, 5): Σ E s c, Σ E s, Σ E
+    tot = mom[:, 4:]
+    return (m + torch.log(tot))[:, 0], (mom[:, :3] - mom[:, 3:4] * xs) / tot
+
+
+class _FusedLevel(torch.autograd.Function):
+    """``logsumexp_i a_i(x)`` differentiable in ``x`` only (reverse and forward mode).
+
+    The gradient ``(n, 3)`` is computed with the value in one pass over each cache-sized block and
+    is all that is saved: backward and the forward-mode ``jvp`` are one multiply each.
+    """
+
+    @staticmethod
+    def forward(ctx, x, w, g):  # type: ignore[override]
+        lse, grad = _fused_level(x, w, g, True)
+        ctx.save_for_backward(grad)
+        ctx.save_for_forward(grad)
+        return lse
+
+    @staticmethod
+    def backward(ctx, gout):  # type: ignore[override]
+        (grad,) = ctx.saved_tensors
+        return grad * gout[:, None], None, None
+
+    @staticmethod
+    def jvp(ctx, tx, tw, tg):  # type: ignore[override]
+        (grad,) = ctx.saved_tensors
+        return (grad * tx).sum(-1)
+
+
+def _needs_x_grad(x: torch.Tensor) -> bool:
+    """Whether a derivative with respect to ``x`` can be asked for (reverse or forward mode)."""
+    if x.requires_grad and torch.is_grad_enabled():
+        return True
+    return fwAD.unpack_dual(x).tangent is not None
+
+
+def level_from_tables(
+    x: torch.Tensor, w: torch.Tensor, g: torch.Tensor, iso: float = 1.0
+) -> torch.Tensor:
+    """Level ``g (...)`` at chart points ``x (..., 3)`` from :func:`_tables` (the fast path).
+
+    Differentiable in ``x`` (reverse mode and forward mode); no input checks, no synchronisation.
+    """
+    flat = x.reshape(-1, 3)
+    if _needs_x_grad(flat):
+        out = _FusedLevel.apply(flat, w, g)
+    else:
+        out, _ = _fused_level(flat.detach(), w, g, False)
+    if iso != 1.0:
+        out = out - math.log(iso)
+    return out.reshape(x.shape[:-1])
+
+
 def blob_level(
     x: torch.Tensor, centres: torch.Tensor, radii: torch.Tensor, k: float = 5.0, iso: float = 1.0
 ) -> torch.Tensor:
     """Level ``g = log Σ f_i − log iso`` at chart points ``x (..., 3)`` → ``(...)``.
 
-    Differentiable in ``x``, ``centres`` and ``radii`` (a fused backward keeps memory at one
-    chunk of ``(n, P)``); chunked over the batch.
+    Differentiable in ``x``, ``centres`` and ``radii``. When only ``x`` can need a derivative the
+    fused path of :func:`level_from_tables` runs (cache-sized blocks, forward-mode capable);
+    when ``centres`` or ``radii`` require grad (fitting), a fused backward keeps memory at one
+    chunk of ``(n, P)``, chunked over the batch.
     """
     flat = x.reshape(-1, 3)
     c, e = centres.to(flat), radii.to(flat)
+    if not ((c.requires_grad or e.requires_grad) and torch.is_grad_enabled()):
+        return level_from_tables(x, *_tables(c, e, float(k)), iso)
     parts = [
         _BlobLevel.apply(flat[s : s + _CHUNK], c, e, float(k))
         for s in range(0, flat.shape[0], _CHUNK)
@@ -92,20 +208,11 @@ def blob_level_and_grad(
     ``∇g = Σ_i softmax(a)_i · (−2k / e_i²) (x − c_i)``.
     """
     flat = x.reshape(-1, 3).detach()
-    c, e = centres.to(flat).detach(), radii.to(flat).detach()
-    inv2k = 2.0 * k / (e * e)
-    gs, grads = [], []
-    for s in range(0, max(flat.shape[0], 1), _CHUNK):
-        xs = flat[s : s + _CHUNK]
-        a = _activations(xs, c, e, k)
-        lse = torch.logsumexp(a, dim=-1)
-        w = torch.exp(a - lse[:, None]) * inv2k  # (n, P)
-        grad = w @ c - w.sum(-1, keepdim=True) * xs
-        gs.append(lse)
-        grads.append(grad)
-    g = (torch.cat(gs) if gs else flat.new_zeros(0)) - math.log(iso)
-    grad = torch.cat(grads) if grads else flat.new_zeros(0, 3)
-    return g.reshape(x.shape[:-1]), grad.reshape(x.shape)
+    w, gt = _tables(centres.to(flat), radii.to(flat), float(k))
+    g, grad = _fused_level(flat, w, gt, True)
+    if iso != 1.0:
+        g = g - math.log(iso)
+    return g.reshape(x.shape[:-1]), grad.reshape(x.shape)  # type: ignore[union-attr]
 
 
 @dataclass(frozen=True)
@@ -135,12 +242,32 @@ class BlobField:
     def n_primitives(self) -> int:
         return int(self.centres.shape[0])
 
+    @functools.cached_property
+    def tables(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """The fused path's matrices ``W (5, P)`` and ``G (P, 5)`` (see :func:`_tables`), cached."""
+        return _tables(self.centres, self.radii, float(self.stickiness))
+
+    def _tables_like(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        w, g = self.tables
+        if w.dtype != x.dtype or w.device != x.device:
+            w, g = w.to(x), g.to(x)
+        return w, g
+
     def level(self, x: torch.Tensor) -> torch.Tensor:
-        """``g(x) = log f(x) − log iso`` for ``x (..., 3)``; ``>= 0`` inside."""
-        return blob_level(x, self.centres, self.radii, self.stickiness, self.iso)
+        """``g(x) = log f(x) − log iso`` for ``x (..., 3)`` (this field's dtype); ``>= 0`` inside.
+
+        Differentiable in ``x`` (reverse and forward mode); the primitives are constants here
+        (fitting differentiates :func:`blob_level` with respect to them instead).
+        """
+        return level_from_tables(x, *self._tables_like(x), self.iso)
 
     def level_and_grad(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        return blob_level_and_grad(x, self.centres, self.radii, self.stickiness, self.iso)
+        """Level ``(...)`` and its gradient ``(..., 3)`` at ``x (..., 3)``, without autograd."""
+        flat = x.reshape(-1, 3).detach()
+        g, grad = _fused_level(flat, *self._tables_like(flat), True)
+        if self.iso != 1.0:
+            g = g - math.log(self.iso)
+        return g.reshape(x.shape[:-1]), grad.reshape(x.shape)  # type: ignore[union-attr]
 
     def field(self, x: torch.Tensor) -> torch.Tensor:
         """The paper's field value ``f(x) = Σ_i f_i(x)`` (``>= iso`` inside)."""

@@ -124,5 +124,5 @@ class LookupGrid:
             out[unc] = sl == INSIDE
             exact = unc[sl == UNCERTAIN]
             if exact.numel():
-                out[exact] = self.blobs.to(flat.dtype, flat.device).level(flat[exact]) >= 0
+                out[exact] = self.blobs.level(flat[exact]) >= 0
         return out.reshape(x.shape[:-1])

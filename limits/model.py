@@ -135,6 +135,10 @@ class JointLimitModel:
         self.fit_report = dict(fit_report or {})
         self.provenance = dict(provenance or {})
         self._lookup: dict[tuple[torch.dtype, str], LookupGrid] = {}
+        # the field and the chart in each dtype / device queried so far (built once, then reused)
+        self._fields: dict[tuple[torch.dtype, str], BlobField] = {}
+        self._charts: dict[tuple[torch.dtype, str], Chart] = {}
+        self._left_t: dict[tuple[torch.dtype, str], torch.Tensor] = {}
 
     # ------------------------------------------------------------------------------------ fitting
 
@@ -240,28 +244,72 @@ class JointLimitModel:
 
     # ------------------------------------------------------------------------------------ queries
 
-    def _chart_points(self, q: object) -> tuple[torch.Tensor, torch.Tensor]:
-        """Validate ``q`` ((..., 4) quaternions or (..., 3, 3) matrices) → (quaternions, chart points)."""
-        t = as_float_tensor(q, "q")
-        if t.ndim >= 2 and tuple(t.shape[-2:]) == (3, 3):
-            from .rotations import matrix_to_quaternion
+    def _chart_points(self, q: object, check: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
+        """Validate ``q`` ((..., 4) quaternions or (..., 3, 3) matrices) → (quaternions, chart points).
 
-            t = matrix_to_quaternion(check_rotation_matrix(t, "q"))
-        else:
-            t = check_unit_quaternion(t, "q")
-        c = (
-            self.chart
-            if t.dtype == torch.float64
-            else Chart(self.chart.kind, self.chart.centre.to(t.dtype))
-        )
-        return t, c.to_chart(t)
+        With ``check=False`` ``q`` must already be a float32/float64 tensor of unit quaternions
+        ``(..., 4)``: nothing is validated (no host–device synchronisation).
+        """
+        if check:
+            t = as_float_tensor(q, "q")
+            if t.ndim >= 2 and tuple(t.shape[-2:]) == (3, 3):
+                from .rotations import matrix_to_quaternion
+
+                t = matrix_to_quaternion(check_rotation_matrix(t, "q"))
+            else:
+                t = check_unit_quaternion(t, "q")
+            return t, self._chart_like(t).to_chart(t)
+        return q, self._fast_chart(q)  # type: ignore[return-value]
+
+    def _fast_chart(self, q: torch.Tensor) -> torch.Tensor:
+        """:meth:`Chart.to_chart` with the centre's 4×4 product matrix cached (fewer small ops).
+
+        The same maps (a test pins them equal): ``r = q_c⁻¹ ⊗ q`` on the ``w >= 0`` side, then
+        ``x = v`` (vector chart) or ``x = v · 2 atan2(|v|, w) / |v|`` (rotation vector; a tiny
+        floor under ``|v|`` keeps value and gradient finite at the centre, where the ratio is
+        ``2 / w`` to rounding).
+        """
+        key = self._key(q)
+        lt = self._left_t.get(key)
+        if lt is None:
+            c = self._chart_like(q)
+            lt = self._left_t[key] = c._left_matrix(q).T.contiguous()
+        r = q @ lt
+        w = r[..., :1]
+        r = torch.where(w < 0, -r, r)
+        v = r[..., 1:]
+        if self.chart.kind == "vector":
+            return v
+        n = torch.sqrt((v * v).sum(-1, keepdim=True) + 1e-30)
+        return v * (2.0 * torch.atan2(n, r[..., :1]) / n)
+
+    def _key(self, like: torch.Tensor) -> tuple[torch.dtype, str]:
+        return (like.dtype, str(like.device))
+
+    def _chart_like(self, like: torch.Tensor) -> Chart:
+        key = self._key(like)
+        c = self._charts.get(key)
+        if c is None:
+            c = self._charts[key] = Chart(
+                self.chart.kind, self.chart.centre.to(dtype=like.dtype, device=like.device)
+            )
+        return c
 
     def _blobs(self, like: torch.Tensor) -> BlobField:
-        return self.blobs.to(like.dtype, like.device)
+        key = self._key(like)
+        f = self._fields.get(key)
+        if f is None:
+            f = self._fields[key] = self.blobs.to(like.dtype, like.device)
+        return f
 
-    def level(self, q: object) -> torch.Tensor:
-        """Level ``g = log f − log iso`` ``(...)``: ``>= 0`` inside, smooth everywhere."""
-        _, x = self._chart_points(q)
+    def level(self, q: object, *, check: bool = True) -> torch.Tensor:
+        """Level ``g = log f − log iso`` ``(...)``: ``>= 0`` inside, smooth everywhere.
+
+        Args:
+            q: unit quaternions ``(..., 4)`` (w, x, y, z) or rotation matrices ``(..., 3, 3)``.
+            check: validate ``q`` (see :meth:`penalty` for ``check=False``).
+        """
+        _, x = self._chart_points(q, check)
         return self._blobs(x).level(x)
 
     def field(self, q: object) -> torch.Tensor:
@@ -280,15 +328,39 @@ class JointLimitModel:
             self._lookup[key] = LookupGrid.build(self._blobs(x), self.chart.radius)
         return self._lookup[key].contains(x)
 
-    def penalty(self, q: object) -> torch.Tensor:
+    def penalty(self, q: object, *, check: bool = True) -> torch.Tensor:
         """0 inside; approximately ``(angle outside the boundary in radians)²`` outside.
 
         ``relu(−g / s)²`` with ``s`` the field's typical gradient at the boundary (per radian), so
         it is C¹, its gradient points back into the valid set, and it never vanishes far away.
+        Differentiable in ``q`` by reverse-mode and forward-mode autograd.
+
+        Args:
+            q: unit quaternions ``(..., 4)`` (w, x, y, z) or rotation matrices ``(..., 3, 3)``.
+            check: ``True`` (default) validates ``q`` (dtype, shape, finite, unit norm), which
+                synchronises with the device. ``False`` is the fast path for optimisers' inner
+                loops: ``q`` must be a float32/float64 tensor of unit quaternions ``(..., 4)``
+                (matrices are not accepted) and nothing is checked — the same answers as
+                ``check=True`` on valid input, garbage on invalid input.
+
+        Returns:
+            ``(...)`` in the input's dtype and device.
         """
-        _, x = self._chart_points(q)
-        g = self._blobs(x).level(x)
-        return torch.relu(-g / self.boundary_scale) ** 2
+        return self.penalty_residual(q, check=check) ** 2
+
+    def penalty_residual(
+        self, q: object, *, check: bool = True, signed: bool = False
+    ) -> torch.Tensor:
+        """``relu(−g / s)`` ``(...)``: the square root of :meth:`penalty`.
+
+        The residual a least-squares solver (Gauss–Newton, Levenberg–Marquardt) needs for the
+        penalty term; ``check`` as for :meth:`penalty`. With ``signed=True`` the ``relu`` is left
+        out: ``−g / s``, negative inside (about minus the angle to the boundary in radians), whose
+        derivative tells a solver where the penalty starts even from inside the valid set.
+        """
+        _, x = self._chart_points(q, check)
+        u = self._blobs(x).level(x) / -self.boundary_scale
+        return u if signed else torch.relu(u)
 
     def distance_deg(self, q: object, *, iterations: int = 12) -> torch.Tensor:
         """Signed angle in degrees from each orientation to the model's boundary ``(...)``.

@@ -370,54 +370,31 @@ def _as_float64(pose: ArmPose) -> ArmPose:
 
 
 class ShoulderPrior:
-    """``model.penalty(q)`` of a :class:`limits.model.JointLimitModel`, lean and forward-mode friendly.
+    """The shoulder prior ``model.penalty(q)`` of a :class:`limits.model.JointLimitModel`.
 
-    The same maths as :meth:`~limits.model.JointLimitModel.penalty` (chart point of ``q``, level
-    ``g = logsumexp_i k (1 − |x − c_i|² / e_i²) − log iso``, ``relu(−g / s)²``) written with a few
-    dense ops: no input checks, no custom autograd function, so that it is cheap inside the fit's
-    inner loop and differentiable by forward-mode AD (the Gauss–Newton Jacobian). A test pins it to
-    ``model.penalty``.
+    A thin adapter over the model's unchecked fast path (``check=False``: no input validation, no
+    synchronisation), which is what the fit's inner loop needs; the fit passes unit quaternions
+    ``(B, 4)`` float64 (w, x, y, z) only. :meth:`signed_residual` is the penalty's residual
+    before its ``relu``, whose forward differences tell the Levenberg–Marquardt step where the
+    penalty starts (see :func:`fit_arm`).
 
     Args:
         model: the joint-limit model.
     """
 
     def __init__(self, model: object) -> None:
-        chart, blobs = model.chart, model.blobs  # type: ignore[attr-defined]
-        c = chart.centre.to(torch.float64)
-        w, x, y, z = (-c if float(c[0]) < 0 else c).tolist()
-        x, y, z = -x, -y, -z  # the conjugate: relative = conj(c) ⊗ q = L @ q
-        self.L = torch.tensor(
-            [[w, -x, -y, -z], [x, w, -z, y], [y, z, w, -x], [z, -y, x, w]], dtype=torch.float64
-        )
-        self.kind = chart.kind
-        k = float(blobs.stickiness)
-        cen = blobs.centres.to(torch.float64)
-        rad = blobs.radii.to(torch.float64)
-        self.inv = k / (rad * rad)
-        self.lin = (2.0 * cen * self.inv[:, None]).T
-        self.const = k - self.inv * (cen * cen).sum(-1)
-        self.log_iso = math.log(float(blobs.iso))
-        self.scale = float(model.boundary_scale)  # type: ignore[attr-defined]
+        self.model = model
 
     def residual(self, q: torch.Tensor) -> torch.Tensor:
         """``relu(−g / s)`` ``(B,)`` for unit quaternions ``q (B, 4)`` (w, x, y, z); penalty = its square."""
-        r = q @ self.L.T
-        r = torch.where(r[..., :1] < 0, -r, r)
-        v = r[..., 1:]
-        if self.kind == "vector":
-            xc = v
-            a = xc @ self.lin - (xc * xc).sum(-1, keepdim=True) * self.inv + self.const
-        else:
-            n = torch.sqrt((v * v).sum(-1, keepdim=True) + 1e-30)
-            half = torch.atan2(n, r[..., :1])  # half the rotation angle; |x| = 2 · half
-            xc = v * (2.0 * half / n)
-            a = xc @ self.lin - (4.0 * half * half) * self.inv + self.const
-        g = torch.logsumexp(a, dim=-1) - self.log_iso
-        return torch.relu(-g / self.scale)
+        return self.model.penalty_residual(q, check=False)  # type: ignore[attr-defined]
+
+    def signed_residual(self, q: torch.Tensor) -> torch.Tensor:
+        """``−g / s`` ``(B,)``: :meth:`residual` before the ``relu`` (negative inside)."""
+        return self.model.penalty_residual(q, check=False, signed=True)  # type: ignore[attr-defined]
 
     def __call__(self, q: torch.Tensor) -> torch.Tensor:
-        return self.residual(q) ** 2
+        return self.model.penalty(q, check=False)  # type: ignore[attr-defined]
 
 
 @dataclass(frozen=True)
@@ -460,6 +437,30 @@ def _irls_weight(r: torch.Tensor, kind: str, scale: float) -> torch.Tensor:
         return torch.where(r.abs() < scale, torch.full_like(r, 1.0 / s2), torch.zeros_like(r))
     a = r.abs()
     return torch.where(a <= scale, torch.full_like(r, 0.5 / s2), 0.5 / (scale * a.clamp_min(1e-12)))
+
+
+@dataclass(frozen=True)
+class Linearisation:
+    """The objective of ``B`` hypotheses linearised at a pose (:meth:`ArmObjective.linearise`).
+
+    Attributes:
+        grad: ``(B, 4)`` gradient of the whole objective in ``θ = (δ, β)``.
+        hessian: ``(B, 4, 4)`` its Gauss–Newton Hessian.
+        grad_rest: ``(B, 4)`` gradient without the shoulder prior (``grad`` when it is off).
+        hessian_rest: ``(B, 4, 4)`` Gauss–Newton Hessian without the shoulder prior.
+        prior_signed: ``(B,)`` the shoulder prior's signed residual ``u`` (its penalty is
+            ``relu(u)²``, weight included), or ``None`` when the prior is off.
+        prior_jacobian: ``(B, 4)`` ``∂u/∂θ`` (forward differences), or ``None``.
+        terms: the objective's terms at the pose.
+    """
+
+    grad: torch.Tensor
+    hessian: torch.Tensor
+    grad_rest: torch.Tensor
+    hessian_rest: torch.Tensor
+    prior_signed: torch.Tensor | None
+    prior_jacobian: torch.Tensor | None
+    terms: ObjectiveTerms
 
 
 class ArmObjective:
@@ -576,7 +577,8 @@ class ArmObjective:
     ) -> dict[str, torch.Tensor]:
         """The residuals ``(B, n)`` of every term: ``data`` (signed distances, mm), ``m2d`` (sample →
         associated point distances, mm), ``shoulder`` and ``elbow`` (square roots of the weighted
-        penalties); absent terms are ``(B, 0)``."""
+        penalties); absent terms are ``(B, 0)``. With the shoulder prior on, ``shoulder_signed``
+        ``(B, 1)`` is its residual before the ``relu`` (negative inside the valid set)."""
         q = shoulder_q / torch.linalg.vector_norm(shoulder_q, dim=-1, keepdim=True)
         pose = self.pose(q, elbow_rad)
         B = q.shape[0]
@@ -590,9 +592,9 @@ class ArmObjective:
             diff = s - self.points[idx]
             out["m2d"] = torch.sqrt((diff * diff).sum(-1) + 1e-12)
         if self.shoulder_prior is not None:
-            out["shoulder"] = (
-                math.sqrt(self.cfg.shoulder_weight) * self.shoulder_prior.residual(q)
-            )[:, None]
+            u = math.sqrt(self.cfg.shoulder_weight) * self.shoulder_prior.signed_residual(q)
+            out["shoulder"] = torch.relu(u)[:, None]
+            out["shoulder_signed"] = u[:, None]  # before the relu: where the penalty starts
         if self.use_elbow:
             lo, hi = self._elbow_range
             r = torch.relu(lo - elbow_rad) + torch.relu(elbow_rad - hi)
@@ -639,13 +641,21 @@ class ArmObjective:
     def normal_equations(
         self, q0: torch.Tensor, b0: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor, ObjectiveTerms]:
-        """Gradient ``(B, 4)`` and Gauss–Newton Hessian ``(B, 4, 4)`` of the objective at ``(q0, b0)``.
+        """Gradient ``(B, 4)`` and Gauss–Newton Hessian ``(B, 4, 4)`` of the objective at ``(q0, b0)``
+        (all terms), and the objective's terms there; see :meth:`linearise`."""
+        lin = self.linearise(q0, b0)
+        return lin.grad, lin.hessian, lin.terms
+
+    def linearise(self, q0: torch.Tensor, b0: torch.Tensor) -> Linearisation:
+        """The objective linearised at ``(q0, b0)``: a :class:`Linearisation`.
 
         Parameters are ``θ = (δ, β)``, ``q = q0 ⊗ (1, δ/2)`` normalised (a retraction; ``δ`` in
         radians in the upper-arm frame). Robust terms enter by iteratively reweighted least
         squares, so the gradient is that of the objective and the Hessian the Gauss–Newton one.
         The residuals' Jacobians are forward differences (step 1e-6 in float64), evaluated with the
-        base point as one batched call of :meth:`residuals`.
+        base point as one batched call of :meth:`residuals`. With the shoulder prior on, the rest
+        of the objective and the prior's signed residual and its Jacobian come apart too (the same
+        evaluations), for the piecewise step of :func:`fit_arm`.
         """
         cfg = self.cfg
         pose0 = self.pose(q0, b0)
@@ -683,10 +693,45 @@ class ArmObjective:
         cw = 2.0 * torch.cat(coef, -1)  # (B, K)
         grad = (J @ (cw * r0)[..., None])[..., 0]
         H = (J * cw[:, None, :]) @ J.transpose(-1, -2)
-        return grad, H, terms
+        if not sizes[2]:
+            return Linearisation(grad, H, grad, H, None, None, terms)
+        # the shoulder prior apart: the rest of the objective, and the signed residual's Jacobian
+        col = sizes[0] + sizes[1]
+        cw_rest = cw.clone()
+        cw_rest[:, col] = 0.0
+        u5 = res5["shoulder_signed"].reshape(B, 5)
+        return Linearisation(
+            grad,
+            H,
+            (J @ (cw_rest * r0)[..., None])[..., 0],
+            (J * cw_rest[:, None, :]) @ J.transpose(-1, -2),
+            u5[:, 0],
+            (u5[:, 1:] - u5[:, :1]) / h,
+            terms,
+        )
 
 
 _FD_STEP = 1e-6
+
+
+def _piecewise_step(
+    A: torch.Tensor, g: torch.Tensor, J: torch.Tensor, u0: torch.Tensor
+) -> torch.Tensor:
+    """``argmin_Δ ½ΔᵀAΔ + gᵀΔ + relu(u0 + J·Δ)²`` for ``A (B, 4, 4)`` SPD, ``g, J (B, 4)``, ``u0 (B,)``.
+
+    The damped model of the rest of the objective plus the shoulder prior's piecewise model
+    (``A`` and ``g`` carry the factor 2 of the cost's Gauss–Newton form, as in :func:`fit_arm`).
+    With ``p = A⁻¹g`` and ``z = A⁻¹J``: the free step ``−p`` when it keeps ``y = u0 − J·p <= 0``;
+    else the step with ``(u0 + J·Δ)²`` in the model, ``−p − z · 2y / (1 + 2 J·z)`` (a rank-one
+    update), whose predicted residual ``y / (1 + 2 J·z)`` is positive too — so it is the exact
+    minimiser of the convex piecewise model. The plain Gauss–Newton step sees no prior from
+    inside (``relu``'s Jacobian is 0 there) and overshoots into trial steps that get rejected.
+    """
+    sol = torch.linalg.solve(A, torch.stack((g, J), -1))
+    p, z = sol[..., 0], sol[..., 1]
+    y = u0 - (J * p).sum(-1)
+    s = (J * z).sum(-1).clamp_min(0.0)
+    return -p - z * (2.0 * torch.relu(y) / (1.0 + 2.0 * s))[:, None]
 
 
 def _retract(q0: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
@@ -748,12 +793,19 @@ def fit_arm(
 ) -> FitResult:
     """Minimise ``objective`` from ``B`` starting poses by batched Levenberg–Marquardt.
 
-    Each iteration linearises every term at the current pose (:meth:`ArmObjective.normal_equations`),
+    Each iteration linearises every term at the current pose (:meth:`ArmObjective.linearise`),
     solves ``(H + λ·diag(H)) Δ = −g`` per element (with the elbow range on, the step's flexion is
     clipped into the range: a projected step), and accepts the step where it lowers the true
     objective (λ shrinks), else rejects it (λ grows, the element stays). An element stops when an
     accepted step gains less than ``tolerance_cost`` (relative) or moves less than
     ``tolerance_step_rad``; the rest go on until ``max_iter``.
+
+    The shoulder prior ``relu(u)²`` enters the step by its piecewise model ``relu(u₀ + J·Δ)²``
+    rather than by the Gauss–Newton model of ``relu(u)``, which is blind to the prior from inside
+    the valid set (a zero Jacobian): a step the data would take far outside is cut back to where
+    the linearised prior balances it, instead of being tried, rejected and re-tried with more
+    damping. Where the step stays inside, or the pose is outside and stays outside, it is the
+    plain Levenberg–Marquardt step.
 
     Args:
         objective: the frame's :class:`ArmObjective`.
@@ -785,21 +837,34 @@ def fit_arm(
             if not bool(active.any()):
                 break
             idx = torch.nonzero(active).flatten()
-            g, H, _ = objective.normal_equations(q[idx], b[idx])
+            lin = objective.linearise(q[idx], b[idx])
+            g, H = lin.grad, lin.hessian
+            # the shoulder prior enters the step through its piecewise model (see below)
+            piecewise = lin.prior_signed is not None
+            if piecewise:
+                g, Jp, u0 = lin.grad_rest.clone(), lin.prior_jacobian.clone(), lin.prior_signed
+                H_step = lin.hessian_rest.clone()
+            else:
+                H_step = H.clone()
             iters[idx] += 1
             if objective.use_elbow:  # active set: a flexion at its bound, pushed outwards, stays
                 lo_b, hi_b = objective._elbow_range
                 bi = b[idx]
-                fixed = ((bi <= lo_b + 1e-9) & (g[:, 3] > 0)) | (
-                    (bi >= hi_b - 1e-9) & (g[:, 3] < 0)
+                fixed = ((bi <= lo_b + 1e-9) & (lin.grad[:, 3] > 0)) | (
+                    (bi >= hi_b - 1e-9) & (lin.grad[:, 3] < 0)
                 )
                 if bool(fixed.any()):
                     H = H.clone()
-                    g = g.clone()
                     H[fixed, 3, :] = 0.0
                     H[fixed, :, 3] = 0.0
                     H[fixed, 3, 3] = 1.0
+                    H_step[fixed, 3, :] = 0.0
+                    H_step[fixed, :, 3] = 0.0
+                    H_step[fixed, 3, 3] = 1.0
+                    g = g.clone()
                     g[fixed, 3] = 0.0
+                    if piecewise:
+                        Jp[fixed, 3] = 0.0
             diag = torch.diagonal(H, dim1=-2, dim2=-1)
             # Marquardt scaling with a floor: an unobservable direction (the twist of a straight
             # arm) gets damped like a weakly observed one instead of taking noise-sized jumps
@@ -811,8 +876,11 @@ def fit_arm(
             for _ in range(6):
                 if not bool(pending.any()):
                     break
-                A = H + (lam[idx][:, None, None] * (diag[:, :, None] * eye + 1e-9 * eye))
-                step = -torch.linalg.solve(A, g[..., None])[..., 0]
+                A = H_step + (lam[idx][:, None, None] * (diag[:, :, None] * eye + 1e-9 * eye))
+                if piecewise:
+                    step = _piecewise_step(A, g, Jp, u0)
+                else:
+                    step = -torch.linalg.solve(A, g[..., None])[..., 0]
                 step = torch.where(torch.isfinite(step), step, torch.zeros_like(step))
                 q_try = _retract(q[idx], step[:, :3])
                 b_try = b[idx] + step[:, 3]

@@ -23,6 +23,8 @@ from tracker.fit import (
     ArmObjective,
     FitConfig,
     ShoulderPrior,
+    _piecewise_step,
+    _retract,
     fit_arm,
     search_initial_pose,
     select_arm_points,
@@ -138,6 +140,7 @@ def test_half_turned_solution_fits_the_same_points(body: ArmBody, hand: str) -> 
 
 
 def test_lean_shoulder_prior_is_model_penalty(model) -> None:  # type: ignore[no-untyped-def]
+    """The fit's prior (the library's unchecked fast path) answers like the checked penalty."""
     from limits.rotations import random_quaternion
 
     q = random_quaternion(500, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
@@ -149,6 +152,69 @@ def test_lean_shoulder_prior_is_model_penalty(model) -> None:  # type: ignore[no
         assert torch.allclose(got, ref, atol=1e-10), (
             f"worst at {worst}: {got[worst]} vs {ref[worst]}"
         )
+
+
+def test_shoulder_prior_signed_residual_is_the_residual_before_relu(model) -> None:  # type: ignore[no-untyped-def]
+    from limits.rotations import random_quaternion
+
+    q = random_quaternion(300, generator=torch.Generator().manual_seed(1), dtype=torch.float64)
+    prior = ShoulderPrior(model)
+    u = prior.signed_residual(q)
+    assert bool((u < 0).any()) and bool((u > 0).any()), "probes on both sides of the boundary"
+    assert torch.equal(torch.relu(u), prior.residual(q))
+    assert torch.allclose(u, -model.level(q) / model.boundary_scale, rtol=1e-12, atol=1e-12)
+
+
+def test_linearise_splits_off_the_shoulder_prior(model, body: ArmBody) -> None:  # type: ignore[no-untyped-def]
+    """``grad = grad_rest + 2·relu(u)·J`` outside, the prior's Jacobian is ``∂u/∂θ``."""
+    q_true = _pose_q(75, 45, 30).to(torch.float64)
+    T = torch.tensor(T_SCENE)
+    pts = torch.as_tensor(
+        synthetic_arm_cloud(q_true.numpy(), 70.0, body, T_SCENE, viewpoints_mm=VIEWPOINTS, seed=3)
+    )
+    obj = ArmObjective(pts, body, T, load_config(FitConfig, {"prior": "both"}), model)
+    q = torch.stack([q_true, _half_turn(q_true)])  # inside and far outside
+    b = torch.tensor([math.radians(70.0), math.radians(70.0)], dtype=torch.float64)
+    lin = obj.linearise(q, b)
+    u0, J = lin.prior_signed, lin.prior_jacobian
+    assert float(u0[0]) < 0 < float(u0[1])
+    expect = lin.grad_rest + 2.0 * torch.relu(u0)[:, None] * J
+    assert torch.allclose(lin.grad, expect, rtol=1e-6, atol=1e-9)
+    h = 1e-5
+    prior = ShoulderPrior(model)
+    w = math.sqrt(obj.cfg.shoulder_weight)
+    for j in range(3):
+        d = torch.zeros(2, 3, dtype=torch.float64)
+        d[:, j] = h
+        cd = (prior.signed_residual(_retract(q, d)) - prior.signed_residual(_retract(q, -d))) * (
+            w / (2 * h)
+        )
+        assert torch.allclose(J[:, j], cd, rtol=1e-3, atol=1e-5), (j, J[:, j], cd)
+    assert torch.allclose(J[:, 3], torch.zeros(2, dtype=torch.float64))  # no elbow dependence
+    g, H, _ = obj.normal_equations(q, b)
+    assert torch.equal(g, lin.grad) and torch.equal(H, lin.hessian)
+
+
+def test_piecewise_step_minimises_the_piecewise_model() -> None:
+    """``_piecewise_step`` is the stationary point of ½ΔᵀAΔ + gᵀΔ + relu(u0 + J·Δ)², on both
+    branches (the prior inactive at the step, and active)."""
+    gen = torch.Generator().manual_seed(0)
+    B = 64
+    M = torch.randn(B, 4, 4, generator=gen, dtype=torch.float64)
+    A = M @ M.transpose(-1, -2) + 0.1 * torch.eye(4, dtype=torch.float64)
+    g = torch.randn(B, 4, generator=gen, dtype=torch.float64)
+    J = torch.randn(B, 4, generator=gen, dtype=torch.float64)
+    u0 = torch.randn(B, generator=gen, dtype=torch.float64)
+    step = _piecewise_step(A, g, J, u0)
+    y = u0 + (J * step).sum(-1)
+    stationarity = (A @ step[..., None])[..., 0] + g + 2.0 * torch.relu(y)[:, None] * J
+    assert float(stationarity.abs().max()) < 1e-9, float(stationarity.abs().max())
+    active = y > 0
+    assert 4 < int(active.sum()) < B - 4, "both branches should be exercised"
+    # where the prior is active at the step, the plain step would have crossed the boundary
+    free = -torch.linalg.solve(A, g[..., None])[..., 0]
+    assert bool((u0 + (J * free).sum(-1))[active].gt(0).all())
+    assert torch.allclose(step[~active], free[~active], rtol=1e-12, atol=1e-12)
 
 
 def test_penalty_gradient_moves_half_turned_shoulder_back(model) -> None:  # type: ignore[no-untyped-def]
