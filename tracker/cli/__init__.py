@@ -23,6 +23,7 @@ COMMAND_MODULES = (
     "tracker.cli.demo",
     "tracker.cli.track",
     "tracker.cli.batch",
+    "tracker.cli.serve",
 )
 
 app = typer.Typer(

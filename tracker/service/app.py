@@ -1,0 +1,520 @@
+"""The FastAPI application of the tracking service: routes, size limit, errors, OpenAPI.
+
+See :mod:`tracker.service` for the API. :func:`create_app` builds one app around a set of loaded
+joint-limit models and a base :class:`~tracker.track.TrackConfig`; ``armtrack serve`` runs it
+with uvicorn.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import os
+from collections.abc import Mapping
+from concurrent.futures import ThreadPoolExecutor
+from contextlib import asynccontextmanager
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from fastapi import FastAPI, Query, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.openapi.utils import get_openapi
+from pydantic import ValidationError
+from starlette.concurrency import run_in_threadpool
+from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.responses import Response
+
+from limits import __version__
+from limits.model import JointLimitModel
+from limits.rotations import geodesic_angle, quaternion_to_matrix
+
+from ..track import TrackConfig
+from . import schemas as S
+from .http import (
+    BodySizeLimit,
+    doc_body,
+    error_response,
+    format_validation,
+    int_field,
+    json_field,
+    json_response,
+    media_type,
+    thread_setter,
+)
+from .parse import (
+    ServiceError,
+    as_array,
+    as_orientations,
+    as_points,
+    as_transform,
+    decode_base64,
+    loads_object,
+    parse_octet_stream,
+)
+from .sessions import SessionStore, build_session
+
+__all__ = ["DEFAULT_MAX_REQUEST_BYTES", "create_app", "load_models"]
+
+log = logging.getLogger(__name__)
+
+#: Default request size limit: 64 MiB (a 4-camera frame-set of 640×480 PNGs is about 2 MiB).
+DEFAULT_MAX_REQUEST_BYTES = 64 * 1024 * 1024
+_LOOKUP_WARM_BATCH = 50_000  # JointLimitModel builds its contains() lookup grid at this size
+
+
+def load_models(models: Mapping[str, JointLimitModel | str | Path]) -> dict[str, JointLimitModel]:
+    """Models by name, loading those given as paths (any side).
+
+    Raises:
+        ModelFileError: a file is missing or not a model (the message names the file).
+    """
+    out: dict[str, JointLimitModel] = {}
+    for name, m in models.items():
+        if not str(name) or "/" in str(name):
+            raise ValueError(f"model name {name!r}: expected a non-empty name without '/'")
+        out[str(name)] = m if isinstance(m, JointLimitModel) else JointLimitModel.load(m)
+    return out
+
+
+_ERRORS: dict[int | str, dict[str, Any]] = {
+    c: {"model": S.ErrorResponse} for c in (400, 404, 409, 413, 415, 422, 429, 500)
+}
+
+
+_OCTET = {
+    "type": "string",
+    "format": "binary",
+    "description": "Raw little-endian floats, (N, 4) quaternions (w, x, y, z) or (N, 3, 3) "
+    "matrices, row-major; headers X-Shape (e.g. '10000,4') and X-Dtype (float32 default, "
+    "float64). Options as query parameters.",
+}
+
+
+def create_app(
+    models: Mapping[str, JointLimitModel | str | Path],
+    track_config: TrackConfig | None = None,
+    max_request_bytes: int = DEFAULT_MAX_REQUEST_BYTES,
+    *,
+    max_sessions: int = 64,
+    fit_workers: int | None = None,
+    threads: int | None = None,
+    warm_lookup: bool = True,
+) -> FastAPI:
+    """Build the tracking service's FastAPI app.
+
+    Args:
+        models: joint-limit models by name (objects or model-file paths); the first is the
+            default for requests that name none. May be empty (then sessions track without
+            limits and the limit endpoints answer 404).
+        track_config: the base TrackConfig of every session (default ``TrackConfig()``);
+            sessions apply their ``config`` overrides over it.
+        max_request_bytes: larger request bodies get 413 (checked on ``Content-Length`` and
+            while streaming).
+        max_sessions: open sessions allowed at once (429 beyond).
+        fit_workers: frames fitted at the same time (worker threads; default: CPU count, at
+            most 4). Frames of one session are always fitted one after another.
+        threads: set torch's intra-op threads and OpenCV's threads to this (process-wide);
+            ``None`` leaves them as they are. ``armtrack serve`` passes 1 by default: parallel
+            sessions then use one core each instead of fighting over all of them.
+        warm_lookup: build each model's ``contains`` lookup grid now (a second or two per
+            model), so that limit checks of any batch size use it.
+
+    Raises:
+        ModelFileError: a model path cannot be loaded.
+        ValueError: a bad limit or count.
+    """
+    if max_request_bytes < 1024:
+        raise ValueError(f"max_request_bytes: expected at least 1024, got {max_request_bytes}")
+    loaded = load_models(models)
+    base_cfg = TrackConfig() if track_config is None else track_config
+    if threads is not None:
+        import cv2
+
+        cv2.setNumThreads(int(threads))
+    set_threads = thread_setter(threads)
+    set_threads()
+    if warm_lookup:
+        ident = torch.zeros(_LOOKUP_WARM_BATCH, 4, dtype=torch.float64)
+        ident[:, 0] = 1.0
+        for m in loaded.values():
+            m.contains(ident)
+    workers = int(fit_workers or min(4, os.cpu_count() or 1))
+    store = SessionStore(max_sessions)
+    executor = ThreadPoolExecutor(
+        max_workers=workers, thread_name_prefix="armtrack-fit", initializer=set_threads
+    )
+    registry: dict[str, Any] = {}
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI):  # type: ignore[no-untyped-def]
+        yield
+        executor.shutdown(wait=False, cancel_futures=True)
+
+    app = FastAPI(
+        title="armtrack tracking service",
+        version=__version__,
+        description=_DESCRIPTION,
+        lifespan=lifespan,
+    )
+    app.state.models, app.state.sessions, app.state.executor = loaded, store, executor
+    app.add_middleware(BodySizeLimit, limit=max_request_bytes)
+
+    @app.exception_handler(ServiceError)
+    async def _on_service_error(request: Request, exc: ServiceError) -> Response:
+        return error_response(exc.status, exc.message)
+
+    @app.exception_handler(RequestValidationError)
+    async def _on_validation_error(request: Request, exc: RequestValidationError) -> Response:
+        return error_response(422, format_validation(exc.errors()))
+
+    @app.exception_handler(StarletteHTTPException)
+    async def _on_http_error(request: Request, exc: StarletteHTTPException) -> Response:
+        return error_response(exc.status_code, str(exc.detail))
+
+    @app.exception_handler(Exception)
+    async def _on_internal_error(request: Request, exc: Exception) -> Response:
+        log.exception("unhandled error on %s %s", request.method, request.url.path)
+        return error_response(500, f"internal error: {type(exc).__name__}: {exc}")
+
+    def pick_model(name: str | None) -> tuple[str, JointLimitModel]:
+        if not loaded:
+            raise ServiceError(
+                404, "no joint-limit models are loaded; start the server with --limits MODEL.json"
+            )
+        if name is None:
+            name = next(iter(loaded))
+        if name not in loaded:
+            raise ServiceError(404, f"model {name!r} not found; loaded models are {sorted(loaded)}")
+        return name, loaded[name]
+
+    async def read_orientations(
+        request: Request, options: dict[str, Any], allowed: tuple[str, ...]
+    ) -> tuple[np.ndarray, bool, dict[str, Any]]:
+        """(unit quaternions (N, 4) float64, whether matrices came, options merged)."""
+        media = media_type(request)
+        body = await request.body()
+        if media == "application/octet-stream":
+            a = parse_octet_stream(body, request.headers)
+            return as_orientations(a, "body"), a.ndim == 3, options
+        if media not in ("application/json", ""):
+            raise ServiceError(
+                415,
+                f"Content-Type {media!r} not supported; send application/json or "
+                "application/octet-stream (with X-Shape)",
+            )
+        data = loads_object(body)
+        unknown = sorted(set(data) - {"model", "quaternions", "matrices", *allowed})
+        if unknown:
+            raise ServiceError(
+                422,
+                f"unknown keys {unknown}; expected model, quaternions or matrices, "
+                f"{', '.join(allowed)}",
+            )
+        if ("quaternions" in data) == ("matrices" in data):
+            raise ServiceError(
+                422, "give exactly one of 'quaternions' (N, 4) (w, x, y, z) or 'matrices' (N, 3, 3)"
+            )
+        merged = dict(options)
+        merged.update({k: data[k] for k in ("model", *allowed) if k in data})
+        if "quaternions" in data:
+            a = as_array(data["quaternions"], "quaternions", (4,), "quaternions (w, x, y, z)")
+            return as_orientations(a, "quaternions"), False, merged
+        a = as_array(data["matrices"], "matrices", (3, 3), "rotation matrices")
+        return as_orientations(a, "matrices"), True, merged
+
+    def _flag(options: dict[str, Any], key: str) -> bool:
+        v = options.get(key, False)
+        if not isinstance(v, bool):
+            raise ServiceError(422, f"{key}: expected true or false, got {v!r}")
+        return v
+
+    @app.get("/healthz", response_model=S.Health, tags=["service"])
+    async def healthz() -> Response:
+        """Liveness and what is loaded."""
+        return json_response(
+            {
+                "status": "ok",
+                "version": __version__,
+                "models": {
+                    n: {"side": m.side, "method": m.method, "primitives": m.blobs.n_primitives}
+                    for n, m in loaded.items()
+                },
+                "default_model": next(iter(loaded), None),
+                "sessions": len(store),
+                "max_request_bytes": max_request_bytes,
+                "torch_threads": torch.get_num_threads(),
+                "fit_workers": workers,
+            }
+        )
+
+    @app.post(
+        "/v1/limits/check",
+        response_model=S.CheckResponse,
+        responses=_ERRORS,
+        tags=["limits"],
+        openapi_extra=doc_body(
+            registry, {"application/json": S.CheckRequest, "application/octet-stream": _OCTET}
+        ),
+    )
+    async def limits_check(
+        request: Request,
+        model: str | None = Query(None, description="Model name (default: the first)."),
+        distance: bool = Query(False, description="Also return distance_deg."),
+        field: bool = Query(False, description="Also return the field value."),
+    ) -> Response:
+        """Whether each orientation is inside the model's valid set (``JointLimitModel.contains``),
+        optionally with the signed angle to the boundary and the field value.
+
+        JSON keys override the query parameters."""
+        opts = {"model": model, "distance": distance, "field": field}
+        q, _, opts = await read_orientations(request, opts, ("distance", "field"))
+        name, m = pick_model(opts["model"])
+        want_d, want_f = _flag(opts, "distance"), _flag(opts, "field")
+
+        def compute() -> dict[str, Any]:
+            set_threads()
+            t = torch.from_numpy(q)
+            out: dict[str, Any] = {"model": name, "n": len(q)}
+            out["inside"] = m.contains(t).tolist()
+            if want_d:
+                out["distance_deg"] = m.distance_deg(t).tolist()
+            if want_f:
+                out["field"] = m.field(t).tolist()
+            return out
+
+        return json_response(await run_in_threadpool(compute))
+
+    @app.post(
+        "/v1/limits/project",
+        response_model=S.ProjectResponse,
+        responses=_ERRORS,
+        tags=["limits"],
+        openapi_extra=doc_body(
+            registry, {"application/json": S.ProjectRequest, "application/octet-stream": _OCTET}
+        ),
+    )
+    async def limits_project(
+        request: Request,
+        model: str | None = Query(None, description="Model name (default: the first)."),
+        margin_deg: float | None = Query(None, ge=0.0, le=45.0, description="Margin, degrees."),
+    ) -> Response:
+        """The closest valid orientation for each input (``JointLimitModel.project``) and the
+        geodesic angle moved; valid inputs come back unchanged.
+
+        JSON keys override the query parameters."""
+        opts = {"model": model, "margin_deg": margin_deg}
+        q, matrices, opts = await read_orientations(request, opts, ("margin_deg",))
+        name, m = pick_model(opts["model"])
+        margin = opts.get("margin_deg")
+        if margin is not None and (
+            isinstance(margin, bool)
+            or not isinstance(margin, int | float)
+            or not 0.0 <= margin <= 45.0
+        ):
+            raise ServiceError(422, f"margin_deg: expected a number in [0, 45], got {margin!r}")
+
+        def compute() -> dict[str, Any]:
+            set_threads()
+            t = torch.from_numpy(q)
+            p = m.project(t, margin_deg=margin)
+            out: dict[str, Any] = {"model": name, "n": len(q), "quaternions": p.tolist()}
+            if matrices:
+                out["matrices"] = quaternion_to_matrix(p).tolist() if len(q) else []
+            out["moved_deg"] = torch.rad2deg(geodesic_angle(t, p)).tolist()
+            out["was_inside"] = m.contains(t).tolist()
+            return out
+
+        return json_response(await run_in_threadpool(compute))
+
+    @app.post(
+        "/v1/sessions",
+        status_code=201,
+        response_model=S.SessionCreated,
+        responses=_ERRORS,
+        tags=["sessions"],
+        openapi_extra=doc_body(registry, {"application/json": S.SessionCreate}),
+    )
+    async def create_session(request: Request) -> Response:
+        """Open a tracking session: calibration text, body, torso pose, model, config overrides."""
+        data = loads_object(await request.body())
+        try:
+            req = S.SessionCreate.model_validate(data)
+        except ValidationError as err:
+            raise ServiceError(422, format_validation(err.errors())) from None
+        session = await run_in_threadpool(
+            build_session, req, set(req.model_fields_set), loaded, base_cfg
+        )
+        store.add(session)
+        from limits.config import config_to_dict
+
+        return json_response(
+            {
+                "id": session.id,
+                "cameras": list(session.cameras),
+                "limits": session.limits_name,
+                "prior": session.cfg.fit.prior,
+                "config": config_to_dict(session.cfg),
+            },
+            201,
+        )
+
+    @app.get(
+        "/v1/sessions/{session_id}",
+        response_model=S.SessionInfo,
+        responses=_ERRORS,
+        tags=["sessions"],
+    )
+    async def get_session(session_id: str) -> Response:
+        """Frames so far and the last pose."""
+        return json_response(store.get(session_id).info())
+
+    @app.delete("/v1/sessions/{session_id}", responses=_ERRORS, tags=["sessions"])
+    async def delete_session(session_id: str) -> Response:
+        """Close a session (a frame being fitted finishes, its answer is still sent)."""
+        s = store.remove(session_id)
+        return json_response({"deleted": s.id, "frames": s.frames})
+
+    @app.post(
+        "/v1/sessions/{session_id}/frames",
+        response_model=S.FrameResponse,
+        responses=_ERRORS,
+        tags=["sessions"],
+        openapi_extra=doc_body(
+            registry,
+            {
+                "application/json": {
+                    "oneOf": [
+                        {"$ref": "#/components/schemas/FramePointsRequest"},
+                        {"$ref": "#/components/schemas/FrameImagesRequest"},
+                    ]
+                },
+                "multipart/form-data": {
+                    "type": "object",
+                    "description": "One file per camera of the session (field name = camera "
+                    "name, PNG or JPEG); optional text fields 'frame' (integer) and "
+                    "'T_world_thorax' (JSON 4×4).",
+                    "additionalProperties": {"type": "string", "format": "binary"},
+                },
+            },
+        ),
+    )
+    async def post_frame(session_id: str, request: Request) -> Response:
+        """Fit one frame, warm-started from the session's last: a point cloud (JSON
+        ``{"points": [[x, y, z], ...]}``, world mm) or a frame-set of images (multipart, one
+        file per camera; or JSON ``{"images": {camera: base64}}``) turned into a cloud by
+        stereo. Answers the FramePose (NaN → null)."""
+        session = store.get(session_id)
+        media = media_type(request)
+        frame_raw: Any = None
+        T_raw: Any = None
+        points = None
+        files: dict[str, bytes] | None = None
+        if media == "multipart/form-data":
+            n_cams = max(len(session.rig.names) if session.rig else 0, 1)
+            form = await request.form(
+                max_files=n_cams + 8, max_fields=16, max_part_size=max_request_bytes
+            )
+            try:
+                files = {}
+                for key, value in form.multi_items():
+                    if isinstance(value, str):
+                        if key == "frame":
+                            frame_raw = int_field(value, "frame")
+                        elif key == "T_world_thorax":
+                            T_raw = json_field(value, "T_world_thorax")
+                        else:
+                            raise ServiceError(
+                                422,
+                                f"form field {key!r}: expected an image file (field name = "
+                                "camera name) or the text fields frame, T_world_thorax",
+                            )
+                    else:
+                        if key in files:
+                            raise ServiceError(422, f"images: camera {key!r} sent twice")
+                        files[key] = await value.read()
+            finally:
+                await form.close()
+        elif media in ("application/json", ""):
+            data = loads_object(await request.body())
+            kinds = [k for k in ("points", "images") if k in data]
+            if len(kinds) != 1:
+                raise ServiceError(
+                    422,
+                    "give exactly one of 'points' (N, 3) world mm or 'images' {camera: base64}, "
+                    "or send a multipart frame-set",
+                )
+            unknown = sorted(set(data) - {"points", "images", "frame", "T_world_thorax"})
+            if unknown:
+                raise ServiceError(
+                    422, f"unknown keys {unknown}; expected points or images, frame, T_world_thorax"
+                )
+            frame_raw, T_raw = data.get("frame"), data.get("T_world_thorax")
+            if "points" in data:
+                points = as_points(data["points"])
+            else:
+                imgs = data["images"]
+                if not isinstance(imgs, dict):
+                    raise ServiceError(422, "images: expected an object {camera name: base64}")
+                files = {str(k): decode_base64(v, f"images[{k!r}]") for k, v in imgs.items()}
+        else:
+            raise ServiceError(
+                415,
+                f"Content-Type {media!r} not supported; send application/json (points or "
+                "base64 images) or multipart/form-data (one file per camera)",
+            )
+        if frame_raw is not None and (
+            isinstance(frame_raw, bool) or not isinstance(frame_raw, int) or frame_raw < 0
+        ):
+            raise ServiceError(422, f"frame: expected a non-negative integer, got {frame_raw!r}")
+        T = None if T_raw is None else as_transform(T_raw, "T_world_thorax")
+        loop = asyncio.get_running_loop()
+        async with session.lock:
+            frame = session.next_frame(frame_raw)
+            session.busy = True
+            try:
+                result = await loop.run_in_executor(
+                    executor, session.fit_frame, frame, points, files, T
+                )
+            finally:
+                session.busy = False
+        return json_response(result)
+
+    def openapi() -> dict[str, Any]:
+        if app.openapi_schema is None:
+            doc = get_openapi(
+                title=app.title,
+                version=app.version,
+                description=app.description,
+                routes=app.routes,
+            )
+            comps = doc.setdefault("components", {}).setdefault("schemas", {})
+            for k, v in registry.items():
+                comps.setdefault(k, v)
+            for k in ("FramePointsRequest", "FrameImagesRequest"):
+                model = getattr(S, k)
+                schema = model.model_json_schema(ref_template="#/components/schemas/{model}")
+                for dk, dv in schema.pop("$defs", {}).items():
+                    comps.setdefault(dk, dv)
+                comps.setdefault(k, schema)
+            app.openapi_schema = doc
+        return app.openapi_schema
+
+    app.openapi = openapi  # type: ignore[method-assign]
+    return app
+
+
+_DESCRIPTION = """\
+Joint-limit queries and stereo arm tracking over HTTP (armtrack).
+
+Conventions: quaternions (w, x, y, z), real part first; rotation matrices act on column vectors;
+positions in millimetres, world frame of tracker.cameras (Z up); angles in degrees in names
+ending _deg. Non-finite numbers are null. Every error is {"detail": message}.
+
+* `POST /v1/limits/check`, `POST /v1/limits/project`: batches of orientations, JSON or raw
+  little-endian floats (application/octet-stream + X-Shape, X-Dtype).
+* `POST /v1/sessions` → id; `POST /v1/sessions/{id}/frames` with a point cloud (JSON) or a
+  frame-set of images (multipart, one PNG/JPEG per camera, field name = camera name; or JSON
+  base64); `GET` / `DELETE /v1/sessions/{id}`.
+"""

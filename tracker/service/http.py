@@ -1,0 +1,174 @@
+"""HTTP plumbing of the tracking service: the body size limit, JSON answers, OpenAPI helpers.
+
+:class:`BodySizeLimit` is plain ASGI middleware (it must see the raw byte stream to stop a
+chunked upload as soon as it passes the limit); the rest are small helpers of
+:mod:`tracker.service.app`.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Awaitable, Callable, Mapping
+from typing import Any
+
+import torch
+from pydantic import BaseModel
+from starlette.requests import Request
+from starlette.responses import Response
+
+from .parse import ServiceError, nan_to_none
+
+__all__ = [
+    "BodySizeLimit",
+    "doc_body",
+    "error_response",
+    "format_validation",
+    "int_field",
+    "json_field",
+    "json_response",
+    "media_type",
+    "thread_setter",
+]
+
+_ASGI = Callable[..., Awaitable[None]]
+
+
+class _BodyTooLarge(Exception):
+    pass
+
+
+class BodySizeLimit:
+    """ASGI middleware: 413 for bodies over ``limit`` bytes — at once from ``Content-Length``,
+    else while streaming (chunked bodies are counted as they arrive)."""
+
+    def __init__(self, app: _ASGI, limit: int) -> None:
+        self.app, self.limit = app, int(limit)
+
+    def _message(self, size: str) -> bytes:
+        return json.dumps(
+            {
+                "detail": f"request body too large ({size}); the limit is {self.limit} bytes "
+                "(armtrack serve --max-request-mb); send fewer or smaller items per request"
+            }
+        ).encode()
+
+    async def _reply_413(self, send: _ASGI, size: str) -> None:
+        body = self._message(size)
+        await send(
+            {
+                "type": "http.response.start",
+                "status": 413,
+                "headers": [
+                    (b"content-type", b"application/json"),
+                    (b"content-length", str(len(body)).encode()),
+                    (b"connection", b"close"),
+                ],
+            }
+        )
+        await send({"type": "http.response.body", "body": body})
+
+    async def __call__(self, scope: dict[str, Any], receive: _ASGI, send: _ASGI) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        headers = dict(scope.get("headers") or [])
+        length = headers.get(b"content-length")
+        if length is not None and length.strip().isdigit() and int(length) > self.limit:
+            await self._reply_413(send, f"Content-Length {int(length)} bytes")
+            return
+        received = 0
+        started = False
+
+        async def limited_receive() -> dict[str, Any]:
+            nonlocal received
+            message = await receive()
+            if message["type"] == "http.request":
+                received += len(message.get("body", b""))
+                if received > self.limit:
+                    raise _BodyTooLarge
+            return message
+
+        async def tracked_send(message: dict[str, Any]) -> None:
+            nonlocal started
+            if message["type"] == "http.response.start":
+                started = True
+            await send(message)
+
+        try:
+            await self.app(scope, limited_receive, tracked_send)
+        except _BodyTooLarge:
+            if started:
+                raise
+            await self._reply_413(send, f"more than {self.limit} bytes streamed")
+
+
+def json_response(content: Any, status: int = 200) -> Response:
+    """A JSON response; non-finite floats become ``null``."""
+    try:
+        text = json.dumps(content, allow_nan=False, separators=(",", ":"))
+    except ValueError:
+        text = json.dumps(nan_to_none(content), separators=(",", ":"))
+    return Response(text, status_code=status, media_type="application/json")
+
+
+def error_response(status: int, message: str) -> Response:
+    return json_response({"detail": message}, status)
+
+
+def media_type(request: Request) -> str:
+    return request.headers.get("content-type", "").split(";")[0].strip().lower()
+
+
+def doc_body(registry: dict[str, Any], content: Mapping[str, type[BaseModel] | dict]) -> dict:
+    """``openapi_extra`` declaring a request body documented by pydantic models (or raw schemas)
+    that the route parses itself."""
+    out: dict[str, Any] = {}
+    for media, model in content.items():
+        if isinstance(model, dict):
+            out[media] = {"schema": model}
+            continue
+        schema = model.model_json_schema(ref_template="#/components/schemas/{model}")
+        registry.update(schema.pop("$defs", {}))
+        registry[model.__name__] = schema
+        out[media] = {"schema": {"$ref": f"#/components/schemas/{model.__name__}"}}
+    return {"requestBody": {"required": True, "content": out}}
+
+
+def thread_setter(threads: int | None) -> Callable[[], None]:
+    """A function that sets torch's intra-op threads of the calling thread to ``threads``.
+
+    Some builds (OpenMP) keep the count per thread, a new one starting from ``OMP_NUM_THREADS``
+    or the core count; so every worker thread sets it before its torch calls (a no-op when it
+    already has that count).
+    """
+
+    def set_threads() -> None:
+        if threads is not None and torch.get_num_threads() != threads:
+            torch.set_num_threads(int(threads))
+
+    return set_threads
+
+
+def int_field(value: str, name: str) -> int:
+    try:
+        return int(value)
+    except ValueError:
+        raise ServiceError(422, f"{name}: expected an integer, got {value!r}") from None
+
+
+def json_field(value: str, name: str) -> Any:
+    try:
+        return json.loads(value)
+    except json.JSONDecodeError as err:
+        raise ServiceError(422, f"{name}: not valid JSON ({err.msg})") from None
+
+
+def format_validation(errors: Any) -> str:
+    parts = []
+    for e in errors:
+        loc = ".".join(str(p) for p in e.get("loc", ()) if p != "body") or "(body)"
+        if e.get("type") == "extra_forbidden":
+            parts.append(f"unknown key {loc!r}: remove it or check its spelling")
+        else:
+            parts.append(f"{loc}: {e.get('msg')}")
+    return "invalid request — " + "; ".join(parts)

@@ -1,0 +1,256 @@
+"""Request and response schemas of the tracking service (pydantic, for validation and OpenAPI).
+
+The small bodies (a new session) are validated with these models directly. The big ones — limit
+queries with thousands of orientations, point clouds, images — are parsed by
+:mod:`tracker.service.parse` straight into numpy (pydantic validation of a nested list of 40,000
+floats costs more than the query itself); their models here only document the bodies in
+``/openapi.json``.
+
+Conventions: quaternions ``(w, x, y, z)``, real part first; rotation matrices act on column
+vectors; positions in millimetres in the world frame of :mod:`tracker.cameras`; angles in degrees
+in names ending ``_deg``. Non-finite numbers in responses are JSON ``null``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field
+
+__all__ = [
+    "CheckRequest",
+    "CheckResponse",
+    "ErrorResponse",
+    "FrameImagesRequest",
+    "FramePointsRequest",
+    "FramePoseModel",
+    "FrameResponse",
+    "Health",
+    "InitialPose",
+    "ProjectRequest",
+    "ProjectResponse",
+    "SessionCreate",
+    "SessionCreated",
+    "SessionInfo",
+]
+
+_FORBID = ConfigDict(extra="forbid")
+
+Quaternions = list[list[float]]
+Matrices = list[list[list[float]]]
+Matrix4 = list[list[float]]
+
+
+class ErrorResponse(BaseModel):
+    """Every 4xx / 5xx answer: what went wrong and what to do."""
+
+    detail: str = Field(
+        description="The problem, naming the field, what was expected and what came."
+    )
+
+
+class Health(BaseModel):
+    """``GET /healthz``."""
+
+    status: str = Field(description="'ok' while the server answers.")
+    version: str = Field(description="armtrack version.")
+    models: dict[str, dict[str, Any]] = Field(
+        description="Loaded joint-limit models by name: side, method, primitives; the first is "
+        "the default."
+    )
+    default_model: str | None = Field(description="Name used when a request names no model.")
+    sessions: int = Field(description="Open tracking sessions.")
+    max_request_bytes: int = Field(description="Largest accepted request body, bytes.")
+    torch_threads: int = Field(description="torch intra-op threads of this process.")
+    fit_workers: int = Field(description="Frames fitted at the same time (worker threads).")
+
+
+class _Orientations(BaseModel):
+    model_config = _FORBID
+
+    model: str | None = Field(
+        None, description="Name of a loaded model (GET /healthz); default: the first one."
+    )
+    quaternions: Quaternions | None = Field(
+        None,
+        description="(N, 4) unit quaternions (w, x, y, z); norms within 1e-3 of 1 are "
+        "normalised, others refused (422). Give this or `matrices`.",
+    )
+    matrices: Matrices | None = Field(
+        None,
+        description="(N, 3, 3) rotation matrices (column vectors); |RᵀR − I| within 1e-3, "
+        "det +1. Give this or `quaternions`.",
+    )
+
+
+class CheckRequest(_Orientations):
+    """``POST /v1/limits/check`` JSON body (or a raw float array, see the endpoint)."""
+
+    distance: bool = Field(
+        False, description="Also return the signed angle to the boundary (> 0 inside), degrees."
+    )
+    field: bool = Field(False, description="Also return the field value f (>= 1 inside).")
+
+
+class CheckResponse(BaseModel):
+    """``POST /v1/limits/check`` answer, one entry per input orientation."""
+
+    model: str
+    n: int = Field(description="Number of orientations N.")
+    inside: list[bool] = Field(description="(N,) whether each orientation is humanly possible.")
+    distance_deg: list[float] | None = Field(
+        None, description="(N,) signed angle to the boundary in degrees (with distance=true)."
+    )
+    field: list[float] | None = Field(None, description="(N,) field values (with field=true).")
+
+
+class ProjectRequest(_Orientations):
+    """``POST /v1/limits/project`` JSON body (or a raw float array, see the endpoint)."""
+
+    margin_deg: float | None = Field(
+        None,
+        ge=0.0,
+        le=45.0,
+        description="Land this far inside the boundary, degrees (default: the model's).",
+    )
+
+
+class ProjectResponse(BaseModel):
+    """``POST /v1/limits/project`` answer."""
+
+    model: str
+    n: int
+    quaternions: Quaternions = Field(
+        description="(N, 4) the closest valid orientations (w, x, y, z), on the input's "
+        "hemisphere; inside inputs come back unchanged (normalised)."
+    )
+    matrices: Matrices | None = Field(
+        None, description="(N, 3, 3) the same as matrices, when the input was matrices."
+    )
+    moved_deg: list[float] = Field(description="(N,) geodesic angle moved, degrees.")
+    was_inside: list[bool] = Field(description="(N,) whether the input was already valid.")
+
+
+class InitialPose(BaseModel):
+    """The first frame's pose, when known (else the first frame is found by search)."""
+
+    model_config = _FORBID
+
+    shoulder_quaternion_wxyz: list[float] = Field(
+        min_length=4, max_length=4, description="Shoulder rotation (w, x, y, z), ISB thorax frame."
+    )
+    elbow_flexion_deg: float = Field(ge=-180.0, le=180.0)
+
+
+class SessionCreate(BaseModel):
+    """``POST /v1/sessions`` JSON body."""
+
+    model_config = _FORBID
+
+    calibration: str | None = Field(
+        None,
+        description="The rig's calibration: the text of an OpenCV FileStorage YAML file as "
+        "written by tracker.cameras.write_calibration (a scene's calibration.yaml). Needed for "
+        "image frames; point-cloud frames work without it.",
+    )
+    body: dict[str, Any] | None = Field(
+        None,
+        description="Arm sizes as in configs/body/default.yaml (tracker.body.ArmBody); "
+        "default: ArmBody().",
+    )
+    T_world_thorax: Matrix4 = Field(
+        description="4×4 torso pose, thorax → world, mm; frames may send their own."
+    )
+    limits: str | None = Field(
+        None,
+        description="Joint-limit model by name (GET /healthz). Leave the key out for the "
+        "default model; null tracks without it (fit.prior=none unless `config` sets elbow).",
+    )
+    config: list[str] = Field(
+        default_factory=list,
+        description="TrackConfig overrides KEY=VALUE as for `armtrack track --set`, e.g. "
+        "'fit.max_iter=20', applied over the server's --config.",
+    )
+    initial_pose: InitialPose | None = Field(
+        None, description="First frame's pose (used by fit.init auto/truth); default: search."
+    )
+
+
+class SessionCreated(BaseModel):
+    """``POST /v1/sessions`` answer."""
+
+    id: str
+    cameras: list[str] = Field(description="Camera names an image frame-set must carry.")
+    limits: str | None
+    prior: str = Field(description="The resolved fit.prior.")
+    config: dict[str, Any] = Field(description="The resolved TrackConfig.")
+
+
+class FramePoseModel(BaseModel):
+    """One frame's pose (tracker.track.FramePose; NaN → null)."""
+
+    frame: int
+    shoulder_quaternion_wxyz: list[float | None]
+    elbow_flexion_deg: float | None
+    shoulder_mm: list[float | None]
+    elbow_mm: list[float | None]
+    wrist_mm: list[float | None]
+    cost: float | None
+    data_cost: float | None
+    shoulder_prior: float | None
+    elbow_prior: float | None
+    limit_field: float | None
+    iterations: int
+    status: str = Field(description="tracker.fit.STATUSES, or no_data.")
+    n_points: int
+    init: str = Field(description="warm, search, truth, carry or none.")
+    fit_time_s: float
+
+
+class SessionInfo(BaseModel):
+    """``GET /v1/sessions/{id}`` answer."""
+
+    id: str
+    frames: int = Field(description="Frames fitted so far.")
+    last_frame: int | None
+    last_pose: FramePoseModel | None
+    cameras: list[str]
+    limits: str | None
+    prior: str
+    busy: bool = Field(description="Whether a frame is being fitted right now.")
+
+
+class FramePointsRequest(BaseModel):
+    """``POST /v1/sessions/{id}/frames`` JSON body with a point cloud."""
+
+    model_config = _FORBID
+
+    points: list[list[float]] = Field(description="(N, 3) world points, mm.")
+    frame: int | None = Field(
+        None, ge=0, description="Frame index (default: the last one + 1, from 0)."
+    )
+    T_world_thorax: Matrix4 | None = Field(
+        None, description="This frame's torso pose (default: the session's)."
+    )
+
+
+class FrameImagesRequest(BaseModel):
+    """``POST /v1/sessions/{id}/frames`` JSON body with a frame-set of images (base64)."""
+
+    model_config = _FORBID
+
+    images: dict[str, str] = Field(
+        description="camera name → base64 of its PNG or JPEG file, one per camera of the rig."
+    )
+    frame: int | None = Field(None, ge=0)
+    T_world_thorax: Matrix4 | None = None
+
+
+class FrameResponse(BaseModel):
+    """``POST /v1/sessions/{id}/frames`` answer."""
+
+    session: str
+    frame: int
+    pose: FramePoseModel
+    cloud_points: int = Field(description="Points in the frame's cloud (before arm selection).")
+    timings_s: dict[str, float] = Field(description="decode, stereo, fit seconds in the server.")

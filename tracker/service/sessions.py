@@ -1,0 +1,373 @@
+"""Tracking sessions of the service: one :class:`~tracker.track.SequenceTracker` each.
+
+A session holds what stays fixed over a sequence — the rig (from the calibration text), the
+body, the resolved :class:`~tracker.track.TrackConfig`, the joint-limit model, the default torso
+pose — and the tracker, whose state (last pose, whether the next frame needs a fresh
+initialisation) warm-starts each frame from the previous one.
+
+Concurrency: each session has an :class:`asyncio.Lock`, so its frames are fitted one at a time
+and in the order they arrive; different sessions run in parallel in the service's worker
+threads. :meth:`Session.fit_frame` is all-or-nothing: when the fit raises, the tracker's state is
+restored to what it was before the frame and a 500 :class:`~tracker.service.parse.ServiceError`
+is raised, so the next frame continues as if the failed one had never been sent.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import secrets
+import tempfile
+import threading
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from limits.config import ConfigError, config_to_dict, load_config
+
+from ..body import ArmBody, load_body
+from ..cameras import CalibrationError, Rig, read_calibration
+from ..track import SequenceTracker, TrackConfig
+from .parse import ServiceError, as_transform, decode_image, nan_to_none
+from .schemas import SessionCreate
+
+__all__ = ["Session", "SessionStore", "build_session", "read_calibration_text"]
+
+log = logging.getLogger(__name__)
+
+
+def read_calibration_text(text: str) -> Rig:
+    """A :class:`~tracker.cameras.Rig` from the text of an OpenCV FileStorage calibration file.
+
+    Raises:
+        ServiceError: 422 with :func:`~tracker.cameras.read_calibration`'s message (naming the
+            key) when the text is not a usable calibration.
+    """
+    if not text.strip():
+        raise ServiceError(422, "calibration: empty text; send the content of calibration.yaml")
+    with tempfile.TemporaryDirectory(prefix="armtrack-calib-") as d:
+        path = Path(d) / "calibration.yaml"
+        path.write_text(text if text.endswith("\n") else text + "\n", encoding="utf-8")
+        try:
+            return read_calibration(path)
+        except CalibrationError as err:
+            raise ServiceError(422, str(err).replace(str(path), "calibration")) from None
+
+
+@dataclass(eq=False)
+class Session:
+    """One tracking sequence (see the module docstring).
+
+    Attributes:
+        id: the session id (URL-safe).
+        tracker: the warm-started per-frame fitter.
+        cfg: the resolved tracking configuration.
+        rig: the calibrated cameras (``None``: point-cloud frames only).
+        cameras: camera names an image frame-set must carry (those of the rig's stereo pairs).
+        T_world_thorax: ``(4, 4)`` default torso pose, thorax → world, mm.
+        limits_name: the joint-limit model's name (``None``: tracked without it).
+    """
+
+    id: str
+    tracker: SequenceTracker
+    cfg: TrackConfig
+    rig: Rig | None
+    cameras: tuple[str, ...]
+    T_world_thorax: np.ndarray
+    limits_name: str | None
+    lock: asyncio.Lock = field(default_factory=asyncio.Lock)
+    frames: int = 0
+    last_frame: int | None = None
+    last_pose: dict[str, Any] | None = None
+    busy: bool = False
+    created_s: float = field(default_factory=time.time)
+
+    def next_frame(self, frame: int | None) -> int:
+        """The index of the next frame: ``frame`` when given (must follow the last one), else the
+        last one + 1 (0 first).
+
+        Raises:
+            ServiceError: 409 when ``frame`` does not come after the session's last frame.
+        """
+        if frame is None:
+            return 0 if self.last_frame is None else self.last_frame + 1
+        if self.last_frame is not None and frame <= self.last_frame:
+            raise ServiceError(
+                409,
+                f"frame {frame}: the session is already at frame {self.last_frame}; frames must "
+                "come in increasing order (leave 'frame' out to take the next one)",
+            )
+        return int(frame)
+
+    def decode_images(self, files: Mapping[str, bytes]) -> dict[str, np.ndarray]:
+        """Check the camera names and decode one PNG/JPEG per camera into RGB images.
+
+        Raises:
+            ServiceError: 422 without a calibration, for unknown or missing cameras, an
+                undecodable file or an image whose size differs from the calibration's.
+        """
+        if self.rig is None:
+            raise ServiceError(
+                422,
+                "images: this session was created without a calibration; create one with "
+                "'calibration' to send images, or send a point cloud {'points': ...}",
+            )
+        unknown = sorted(set(files) - set(self.rig.names))
+        if unknown:
+            raise ServiceError(
+                422,
+                f"images: unknown camera names {unknown}; the session's cameras are "
+                f"{list(self.cameras)}",
+            )
+        missing = [c for c in self.cameras if c not in files]
+        if missing:
+            raise ServiceError(
+                422,
+                f"images: got {len(files)} image(s) {sorted(files)}, missing cameras {missing}; "
+                f"send one image per camera of {list(self.cameras)}",
+            )
+        return {
+            c: decode_image(files[c], f"images[{c!r}]", self.rig[c].image_size)
+            for c in self.cameras
+        }
+
+    def fit_frame(
+        self,
+        frame: int,
+        points_mm: np.ndarray | None,
+        images: Mapping[str, bytes] | None,
+        T_world_thorax: np.ndarray | None,
+    ) -> dict[str, Any]:
+        """Decode + stereo (for images), then fit one frame; blocking (run it in a worker thread
+        while holding :attr:`lock`).
+
+        Args:
+            frame: the frame index (from :meth:`next_frame`).
+            points_mm: ``(N, 3)`` world points in mm, or ``None`` with ``images``.
+            images: camera name → PNG/JPEG file bytes, or ``None`` with ``points_mm``.
+            T_world_thorax: this frame's ``(4, 4)`` torso pose (``None``: the session's).
+
+        Returns:
+            ``{"session", "frame", "pose" (FramePose dict, NaN → None), "cloud_points",
+            "timings_s": {"decode", "stereo", "fit"}}``.
+
+        Raises:
+            ServiceError: 422 for bad images (see :meth:`decode_images`) or a stereo failure; 500
+                when the fit raises — the tracker's state is then as before this frame.
+        """
+        timings = {"decode": 0.0, "stereo": 0.0, "fit": 0.0}
+        if images is not None:
+            t0 = time.perf_counter()
+            decoded = self.decode_images(images)
+            t1 = time.perf_counter()
+            points_mm = self._stereo(decoded)
+            timings["decode"], timings["stereo"] = t1 - t0, time.perf_counter() - t1
+        if points_mm is None:
+            raise ValueError("fit_frame: give points_mm (N, 3) or images, not neither")
+        T = self.T_world_thorax if T_world_thorax is None else T_world_thorax
+        saved = _snapshot(self.tracker)
+        t0 = time.perf_counter()
+        try:
+            pose = self.tracker.step(frame, points_mm, T)
+        except Exception as err:  # any failure of the fit: keep the session as it was
+            _restore(self.tracker, saved)
+            log.exception("session %s frame %s: the fit raised", self.id, frame)
+            at = "no frame yet" if self.last_frame is None else f"still at frame {self.last_frame}"
+            raise ServiceError(
+                500,
+                f"frame {frame}: the fit raised {type(err).__name__}: {err}; the session is "
+                f"unchanged ({at}) and accepts the next frame",
+            ) from None
+        timings["fit"] = time.perf_counter() - t0
+        self.frames += 1
+        self.last_frame = frame
+        self.last_pose = nan_to_none(pose.to_dict())
+        return {
+            "session": self.id,
+            "frame": frame,
+            "pose": self.last_pose,
+            "cloud_points": len(points_mm),
+            "timings_s": timings,
+        }
+
+    def _stereo(self, images: Mapping[str, np.ndarray]) -> np.ndarray:
+        from ..pointcloud import frame_point_cloud
+        from ..stereo import StereoError
+
+        assert self.rig is not None
+        try:
+            return np.asarray(frame_point_cloud(images, self.rig, self.cfg.stereo).points)
+        except (StereoError, ValueError) as err:
+            raise ServiceError(422, f"images: stereo failed: {err}") from None
+
+    def info(self) -> dict[str, Any]:
+        """``GET /v1/sessions/{id}``: frames so far, the last pose, cameras, model, prior."""
+        return {
+            "id": self.id,
+            "frames": self.frames,
+            "last_frame": self.last_frame,
+            "last_pose": self.last_pose,
+            "cameras": list(self.cameras),
+            "limits": self.limits_name,
+            "prior": self.cfg.fit.prior,
+            "busy": self.busy,
+        }
+
+
+def _snapshot(tracker: SequenceTracker) -> dict[str, Any]:
+    """A copy of the tracker's state (tensors cloned), for :func:`_restore`."""
+    return {k: (v.clone() if isinstance(v, torch.Tensor) else v) for k, v in vars(tracker).items()}
+
+
+def _restore(tracker: SequenceTracker, saved: Mapping[str, Any]) -> None:
+    vars(tracker).clear()
+    vars(tracker).update(saved)
+
+
+def build_session(
+    req: SessionCreate,
+    fields_set: set[str],
+    models: Mapping[str, Any],
+    base_cfg: TrackConfig,
+) -> Session:
+    """Validate a ``POST /v1/sessions`` body and build the session (blocking: reads the
+    calibration and rectifies the stereo pairs once, so a bad calibration fails here).
+
+    Args:
+        req: the validated body.
+        fields_set: the keys present in the body (``limits`` left out → the default model).
+        models: the loaded models by name, the default first.
+        base_cfg: the server's TrackConfig; ``req.config`` overrides apply over it.
+
+    Raises:
+        ServiceError: 404 for an unknown model, 422 for a bad calibration, body, torso pose,
+            initial pose or config override (the message is the config's, naming the key).
+    """
+    T = as_transform(req.T_world_thorax, "T_world_thorax")
+    if "limits" in fields_set:
+        name = req.limits
+    else:
+        name = next(iter(models), None)
+    model = None
+    if name is not None:
+        if name not in models:
+            raise ServiceError(
+                404, f"limits: no model named {name!r}; loaded models are {sorted(models)}"
+            )
+        model = models[name]
+        if getattr(model, "side", "right") != "right":
+            raise ServiceError(
+                422,
+                f"limits: model {name!r} is for the {model.side} side; the tracker needs a "
+                "right-side model",
+            )
+    overrides = [str(s) for s in req.config]
+    if model is None and not any(s.split("=", 1)[0].strip() == "fit.prior" for s in overrides):
+        overrides.append("fit.prior=none")
+    try:
+        cfg = load_config(TrackConfig, config_to_dict(base_cfg), overrides)
+    except ConfigError as err:
+        raise ServiceError(422, f"config: {err}") from None
+    if model is None and cfg.fit.prior in ("shoulder", "both"):
+        raise ServiceError(
+            422,
+            f"config: fit.prior={cfg.fit.prior} needs a joint-limit model, but limits is null; "
+            "name a loaded model or use fit.prior=none / elbow",
+        )
+    try:
+        body = ArmBody() if req.body is None else load_body(req.body)
+    except ConfigError as err:
+        raise ServiceError(422, f"body: {err}") from None
+    rig = None if req.calibration is None else read_calibration_text(req.calibration)
+    cameras: tuple[str, ...] = ()
+    viewpoints = None
+    if rig is not None:
+        if not rig.pairs:
+            raise ServiceError(
+                422, "calibration: no stereo pairs ('pairs' key); image frames need at least one"
+            )
+        from ..stereo import StereoError, rig_pairs
+
+        try:
+            rig_pairs(rig, cfg.stereo)
+        except (StereoError, ValueError) as err:
+            raise ServiceError(
+                422, f"calibration: a stereo pair cannot be rectified: {err}"
+            ) from None
+        cameras = tuple(sorted({c for pair in rig.pairs for c in pair}))
+        viewpoints = np.stack([c.center_mm for c in rig.cameras])
+    truth_init = None
+    if req.initial_pose is not None:
+        q = np.asarray(req.initial_pose.shoulder_quaternion_wxyz, dtype=np.float64)
+        n = float(np.linalg.norm(q))
+        if not math.isfinite(n) or abs(n - 1.0) > 1e-3:
+            raise ServiceError(
+                422,
+                f"initial_pose.shoulder_quaternion_wxyz: expected a unit quaternion (w, x, y, z),"
+                f" got norm {n:.6g}",
+            )
+        truth_init = (q / n, float(req.initial_pose.elbow_flexion_deg))
+    try:
+        tracker = SequenceTracker(
+            body, cfg.fit, model, viewpoints_mm=viewpoints, truth_init=truth_init
+        )
+    except ValueError as err:
+        raise ServiceError(422, f"config: {err}") from None
+    return Session(
+        id=secrets.token_urlsafe(9),
+        tracker=tracker,
+        cfg=cfg,
+        rig=rig,
+        cameras=cameras,
+        T_world_thorax=T,
+        limits_name=name,
+    )
+
+
+class SessionStore:
+    """The open sessions by id, at most ``max_sessions`` (thread-safe for add / get / remove).
+
+    Raises (from :meth:`add` / :meth:`get`):
+        ServiceError: 429 when full, 404 for an unknown id.
+    """
+
+    def __init__(self, max_sessions: int = 64) -> None:
+        if max_sessions < 1:
+            raise ValueError(f"max_sessions: expected at least 1, got {max_sessions}")
+        self.max_sessions = int(max_sessions)
+        self._sessions: dict[str, Session] = {}
+        self._mutex = threading.Lock()
+
+    def __len__(self) -> int:
+        return len(self._sessions)
+
+    def add(self, session: Session) -> None:
+        with self._mutex:
+            if len(self._sessions) >= self.max_sessions:
+                raise ServiceError(
+                    429,
+                    f"too many sessions ({self.max_sessions} open); DELETE finished ones first",
+                )
+            self._sessions[session.id] = session
+
+    def get(self, session_id: str) -> Session:
+        s = self._sessions.get(session_id)
+        if s is None:
+            raise ServiceError(
+                404,
+                f"session {session_id!r} not found (never created, or deleted); create one with "
+                "POST /v1/sessions",
+            )
+        return s
+
+    def remove(self, session_id: str) -> Session:
+        with self._mutex:
+            s = self.get(session_id)
+            del self._sessions[session_id]
+            return s
