@@ -4,12 +4,13 @@ Starts ``armtrack serve`` as a subprocess on a free loopback port (stopped at th
 happens), then, with an httpx client (``TCP_NODELAY`` on):
 
 * ``limits/check`` with ``--n`` (10,000) random quaternions, ``--requests`` times each way:
-  **JSON end to end** (the client encodes the float64 array with :func:`json.dumps`, sends it,
+  **JSON end to end** (the client encodes the float64 array with :func:`orjson.dumps` — and,
+  in a second row, with the standard library's :func:`json.dumps` — sends it,
   decodes the answer into numpy), JSON with the body encoded once beforehand (the server's
   share plus transport; also with values rounded to 6 decimals, half the bytes), and raw float32
   (``application/octet-stream`` + ``X-Shape``). The baselines are ``model.contains`` on the same
-  batch in this process, and the server's own work done in-process (``json.loads`` → numpy →
-  ``contains`` → ``json.dumps``).
+  batch in this process, and the server's own work done in-process (``orjson.loads`` → numpy →
+  ``contains`` → ``orjson.dumps``).
 * ``limits/project`` with ``--n-project`` (1,000) quaternions, against ``model.project``
   in-process.
 * Tracking the bundled ``sample_scenes/inverted_arm``: ``--frames`` frame-sets (4 PNGs each, the
@@ -47,6 +48,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import orjson
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
@@ -173,6 +175,14 @@ def bench_limits(client, model, args) -> list[dict]:  # type: ignore[no-untyped-
     rows = []
 
     def check_json_e2e() -> None:
+        body = orjson.dumps({"quaternions": q}, option=orjson.OPT_SERIALIZE_NUMPY)
+        r = client.post(
+            "/v1/limits/check", content=body, headers={"content-type": "application/json"}
+        )
+        inside = np.asarray(orjson.loads(r.content)["inside"])
+        assert r.status_code == 200 and np.array_equal(inside, want), r.text[:200]
+
+    def check_json_e2e_stdlib() -> None:
         body = json.dumps({"quaternions": q.tolist()})
         r = client.post(
             "/v1/limits/check", content=body, headers={"content-type": "application/json"}
@@ -209,12 +219,16 @@ def bench_limits(client, model, args) -> list[dict]:  # type: ignore[no-untyped-
         model.contains(t)
 
     def server_work() -> None:
-        a = np.asarray(json.loads(pre)["quaternions"], dtype=np.float64)
+        a = np.asarray(orjson.loads(pre)["quaternions"], dtype=np.float64)
         a = a / np.linalg.norm(a, axis=1, keepdims=True)
-        json.dumps({"inside": model.contains(torch.from_numpy(a)).tolist()})
+        orjson.dumps(
+            {"inside": model.contains(torch.from_numpy(a)).numpy()},
+            option=orjson.OPT_SERIALIZE_NUMPY,
+        )
 
     for name, fn in (
-        ("check, JSON end to end (client encodes + decodes)", check_json_e2e),
+        ("check, JSON end to end (client encodes + decodes with orjson)", check_json_e2e),
+        ("check, JSON end to end (client uses the stdlib json)", check_json_e2e_stdlib),
         ("check, JSON, body encoded beforehand", check_json_pre),
         ("check, JSON of 6-decimal values, encoded beforehand", check_json_pre6),
         ("check, octet-stream float32", check_raw),

@@ -11,12 +11,13 @@ import json
 from collections.abc import Awaitable, Callable, Mapping
 from typing import Any
 
+import orjson
 import torch
 from pydantic import BaseModel
 from starlette.requests import Request
 from starlette.responses import Response
 
-from .parse import ServiceError, nan_to_none
+from .parse import ServiceError
 
 __all__ = [
     "BodySizeLimit",
@@ -103,12 +104,9 @@ class BodySizeLimit:
 
 
 def json_response(content: Any, status: int = 200) -> Response:
-    """A JSON response; non-finite floats become ``null``."""
-    try:
-        text = json.dumps(content, allow_nan=False, separators=(",", ":"))
-    except ValueError:
-        text = json.dumps(nan_to_none(content), separators=(",", ":"))
-    return Response(text, status_code=status, media_type="application/json")
+    """A JSON response (:func:`orjson.dumps`: numpy arrays allowed; NaN and ±inf become ``null``)."""
+    body = orjson.dumps(content, option=orjson.OPT_SERIALIZE_NUMPY)
+    return Response(body, status_code=status, media_type="application/json")
 
 
 def error_response(status: int, message: str) -> Response:

@@ -4,8 +4,8 @@ Every function here raises :class:`ServiceError` (an HTTP status and a message t
 field, what was expected, what came and what to do) and nothing else for bad input, so the
 routes can turn any problem into one JSON error ``{"detail": message}``.
 
-Big arrays are parsed with :func:`json.loads` and :func:`numpy.asarray` rather than a pydantic
-model: validating a nested list of 40,000 floats in pydantic costs more than the whole query
+Big arrays are parsed with :func:`orjson.loads` (about 3× the standard library's speed) and
+:func:`numpy.asarray` rather than a pydantic model: validating a nested list of 40,000 floats in pydantic costs more than the whole query
 (see :mod:`tracker.service`); the pydantic models in :mod:`tracker.service.schemas` document the
 same bodies in the OpenAPI description.
 
@@ -23,6 +23,7 @@ from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
+import orjson
 
 __all__ = [
     "UNIT_TOLERANCE",
@@ -63,14 +64,19 @@ def loads_object(body: bytes, what: str = "request body") -> dict[str, Any]:
     if not body.strip():
         raise ServiceError(400, f"{what}: empty; expected a JSON object")
     try:
-        data = json.loads(body)
-    except UnicodeDecodeError as err:
-        raise ServiceError(400, f"{what}: not UTF-8 text ({err.reason})") from None
-    except json.JSONDecodeError as err:
-        raise ServiceError(
-            400,
-            f"{what}: malformed JSON at line {err.lineno}, column {err.colno}: {err.msg}",
-        ) from None
+        data = orjson.loads(body)
+    except orjson.JSONDecodeError:
+        # strict JSON failed: the standard library also reads NaN / Infinity (then rejected with
+        # a 422 naming the row) and words its errors for people
+        try:
+            data = json.loads(body)
+        except UnicodeDecodeError as err:
+            raise ServiceError(400, f"{what}: not UTF-8 text ({err.reason})") from None
+        except json.JSONDecodeError as err:
+            raise ServiceError(
+                400,
+                f"{what}: malformed JSON at line {err.lineno}, column {err.colno}: {err.msg}",
+            ) from None
     if not isinstance(data, dict):
         raise ServiceError(
             422, f"{what}: expected a JSON object at the top level, got {type(data).__name__}"
