@@ -12,24 +12,70 @@ file readers (``limits.io``) and the CLI layer (``limits.cli``) are the edges. T
 imports ``tracker``.
 """
 
-from .frames import REST_ROTATION, ShoulderFrames, frames_from_markers, thorax_frame
-from .model import JointLimitModel, LimitsConfig, ModelFileError
-from .rotations import (
-    axis_angle_to_quaternion,
-    canonical_quaternion,
-    geodesic_angle,
-    matrix_to_quaternion,
-    quaternion_angle,
-    quaternion_apply,
-    quaternion_conjugate,
-    quaternion_mean,
-    quaternion_multiply,
-    quaternion_to_axis_angle,
-    quaternion_to_matrix,
-    random_quaternion,
-    sign_consistent,
-    slerp,
-)
+import importlib
+from typing import TYPE_CHECKING, Any
+
+#: Public name → the submodule defining it; imported on first use (PEP 562), so that
+#: ``import limits.cli`` (and ``armtrack --help``) does not pay for torch.
+_LAZY = {
+    **dict.fromkeys(
+        ("REST_ROTATION", "ShoulderFrames", "frames_from_markers", "thorax_frame"), "frames"
+    ),
+    **dict.fromkeys(("JointLimitModel", "LimitsConfig", "ModelFileError"), "model"),
+    **dict.fromkeys(
+        (
+            "axis_angle_to_quaternion",
+            "canonical_quaternion",
+            "geodesic_angle",
+            "matrix_to_quaternion",
+            "quaternion_angle",
+            "quaternion_apply",
+            "quaternion_conjugate",
+            "quaternion_mean",
+            "quaternion_multiply",
+            "quaternion_to_axis_angle",
+            "quaternion_to_matrix",
+            "random_quaternion",
+            "sign_consistent",
+            "slerp",
+        ),
+        "rotations",
+    ),
+}
+
+if TYPE_CHECKING:  # for type checkers and IDEs: the same names, imported eagerly
+    from .frames import REST_ROTATION, ShoulderFrames, frames_from_markers, thorax_frame
+    from .model import JointLimitModel, LimitsConfig, ModelFileError
+    from .rotations import (
+        axis_angle_to_quaternion,
+        canonical_quaternion,
+        geodesic_angle,
+        matrix_to_quaternion,
+        quaternion_angle,
+        quaternion_apply,
+        quaternion_conjugate,
+        quaternion_mean,
+        quaternion_multiply,
+        quaternion_to_axis_angle,
+        quaternion_to_matrix,
+        random_quaternion,
+        sign_consistent,
+        slerp,
+    )
+
+
+def __getattr__(name: str) -> Any:
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module 'limits' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{module}", __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_LAZY))
+
 
 __version__ = "0.1.0"
 
