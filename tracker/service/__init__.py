@@ -33,7 +33,7 @@ Choices:
 * **Unit norms**: quaternions whose norm is within :data:`~tracker.service.parse.UNIT_TOLERANCE`
   (1e-3) of 1 are normalised (JSON round-trips and float32 clients produce such values);
   farther ones are refused with 422 naming the row. Rotation matrices likewise (``|RᵀR − I|``).
-* **Bodies are parsed by the routes**, not by pydantic (``json.loads`` → numpy; validating a
+* **Bodies are parsed by the routes**, not by pydantic (``orjson.loads`` → numpy; validating a
   nested list of 40,000 floats in pydantic costs more than the query); the pydantic models of
   :mod:`tracker.service.schemas` document them in OpenAPI. A body without ``Content-Type`` is
   read as JSON. For big limit batches, raw float32 (``application/octet-stream``) skips the
