@@ -11,8 +11,9 @@ Each figure stands beside a plain baseline measured in the same run where one ex
 * ``penalty+grad`` — ``model.penalty(q).sum().backward()`` (``--n-penalty`` uniform
   quaternions), also with ``check=False`` (the unchecked fast path, same gradient); reference:
   the penalty without grad;
-* ``project`` — on invalid poses (``--n-project``, uniform rejected by the model) vs the
-  nearest-neighbour and swing-twist-cone baselines' clamps;
+* ``project`` — on invalid poses (``--n-project``, uniform rejected by the model), with both
+  methods (``"samples"``, the default, where the model stores clamp samples; ``"gradient"``) vs
+  the nearest-neighbour and swing-twist-cone baselines' clamps;
 * ``distance_deg`` — on ``--n-project`` uniform poses (no baseline computes a distance).
 
 Rates are the best of ``--repeat`` runs. Torch runs with ``torch.get_num_threads()`` threads
@@ -191,14 +192,18 @@ def main(argv: list[str] | None = None) -> int:
     row("penalty", "model penalty, no grad (reference)", len(qp), t_p)
 
     bad = q[~inside][: args.n_project]
-    t_proj, proj = best_of(lambda: model.project(bad), args.repeat)
-    row(
-        "project",
-        "model project (invalid poses)",
-        len(bad),
-        t_proj,
-        lands_inside=float(model.contains(proj).double().mean()),
-    )
+    methods = ["samples", "gradient"] if model.clamp_samples is not None else ["gradient"]
+    for method in methods:
+        model.project(bad[:10], method=method)  # build the k-d tree outside the timing
+        t_proj, proj = best_of(lambda method=method: model.project(bad, method=method), args.repeat)
+        row(
+            "project",
+            f"model project {method} (invalid)",
+            len(bad),
+            t_proj,
+            method=method,
+            lands_inside=float(model.contains(proj).double().mean()),
+        )
     for name in ("NearestNeighbourField", "SwingTwistCone"):
         t_b, _ = best_of(lambda name=name: baselines[name].project(bad), args.repeat)
         row("project", f"baseline {name}", len(bad), t_b)

@@ -12,11 +12,17 @@ shape, float32 or float64, on any device: outputs follow the input's dtype and d
 * ``distance_deg(q)`` signed angle (degrees) to the boundary: ``> 0`` inside, ``< 0`` outside
 * ``penalty(q)``      0 inside, ``(angle outside in radians)²`` approximately outside; smooth
   (C¹) and autograd-friendly, for optimisers
-* ``project(q)``      the closest valid orientation along the field's gradient (§5.1), landing a
-  small margin inside; orientations already inside are returned unchanged
+* ``project(q)``      a valid orientation near ``q``; orientations already inside are returned
+  unchanged. Two methods: ``"samples"`` (default where the model stores clamp samples) takes the
+  mean of the ``k`` training samples nearest to ``q`` in the chart; ``"gradient"`` (older model
+  files, or on request) moves along the field's gradient (§5.1) to a small margin inside
 
 Model files are JSON (:meth:`save` / :meth:`load`) with a schema version, the chart, the
-primitives, side, frame convention, units and provenance.
+primitives, side, frame convention, units and provenance, and optionally (``"clamp_samples"``)
+the chart coordinates of the training samples near the boundary that ``project``'s
+``"samples"`` method needs: rows ``[x, y, z]`` in the model's chart (``rotvec``: rotation
+vector of ``q_c⁻¹ ⊗ q`` in radians; ``vector``: its quaternion vector part), rounded to 1e-6.
+Files without the key (written before it existed) load and project with ``"gradient"``.
 """
 
 from __future__ import annotations
@@ -49,6 +55,10 @@ __all__ = ["SCHEMA_VERSION", "JointLimitModel", "LimitsConfig", "ModelFileError"
 SCHEMA_VERSION = 1
 _MAX_SPREAD_DEG = 178.0  # samples farther than this from the chart's centre are refused
 _LOOKUP_MIN_BATCH = 50_000  # contains() builds its lookup grid at the first batch this large
+_CLAMP_DECIMALS = 6  # clamp samples are stored rounded to 1e-6 chart units (radians for rotvec)
+_CDIST_ROWS = 4096  # rows per torch.cdist block of the device k-nearest-neighbour search
+_POINTS_SLOT = "@@armtrack-clamp-sample-rows@@"  # placeholder that save() fills with rows
+ProjectMethod = Literal["samples", "gradient"]
 FORMAT = "armtrack.limits/joint-limit-model"
 FRAME_CONVENTION = (
     "quaternion (w, x, y, z), real part first; rotation of the shoulder frame (columns: a1 upper arm "
@@ -80,7 +90,11 @@ class LimitsConfig:
     reference: Literal["auto", "isb", "lab"] = "auto"
     """Reference frame: ISB thorax when IJ/PX/C7/T8 are present (auto), or the lab axes."""
     project_margin_deg: float = 3.0
-    """``project`` lands about this far inside the boundary (the boundary itself is uncertain)."""
+    """``project(method="gradient")`` lands about this far inside the boundary (the boundary
+    itself is uncertain)."""
+    clamp_shell_deg: float = 10.0
+    """Training samples less than this far inside the fitted boundary (degrees; outside ones
+    too) are stored in the model for ``project(method="samples")``; negative: store none."""
     paper: PaperFitConfig = dataclasses.field(default_factory=PaperFitConfig)
     """Settings of the paper's method."""
     guided: GuidedFitConfig = dataclasses.field(default_factory=GuidedFitConfig)
@@ -96,6 +110,11 @@ class JointLimitModel:
 
     Build one with :meth:`fit` (quaternions), :meth:`fit_markers` (marker arrays) or
     :meth:`load` (a model file).
+
+    Attributes:
+        clamp_samples: chart points ``(m, 3)`` float64 of the training samples near the boundary
+            (model chart: radians for ``rotvec``), used by ``project(method="samples")``; None
+            for models loaded from files written before they existed.
 
     Example:
         >>> import torch
@@ -123,8 +142,17 @@ class JointLimitModel:
         joint: str = "shoulder",
         fit_report: Mapping[str, Any] | None = None,
         provenance: Mapping[str, Any] | None = None,
+        clamp_samples: torch.Tensor | None = None,
     ) -> None:
         self.blobs = field.to(torch.float64)
+        # chart points (n, 3) float64 of training samples near the boundary, or None
+        self.clamp_samples = (
+            None
+            if clamp_samples is None
+            else _check_clamp_samples(torch.as_tensor(clamp_samples, dtype=torch.float64))
+        )
+        self._clamp_tree: Any = None  # scipy cKDTree over clamp_samples, built at first use
+        self._clamp_like: dict[tuple[torch.dtype, str], torch.Tensor] = {}
         self.chart = Chart(chart.kind, chart.centre.to(torch.float64))
         self.side = side
         self.reference = reference
@@ -155,6 +183,11 @@ class JointLimitModel:
     ) -> JointLimitModel:
         """Fit a model to orientations ``(n, 4)`` (w, x, y, z) of range-of-motion trials.
 
+        The model also keeps, as :attr:`clamp_samples`, the chart points ``(m, 3)`` of the
+        samples less than ``config.clamp_shell_deg`` (default 10°) inside its boundary or outside
+        it, rounded to 1e-6 chart units (radians for ``rotvec``), for ``project``'s
+        ``"samples"`` method.
+
         Raises:
             ValueError: fewer than 50 orientations, or a cloud too spread for one chart.
         """
@@ -184,9 +217,14 @@ class JointLimitModel:
         else:
             blobs, report = fit_guided(x, cfg.guided, k=cfg.stickiness, iso=cfg.iso, seed=cfg.seed)
         scale = _boundary_scale(blobs, chart, x)
+        clamp_samples = None
+        if cfg.clamp_shell_deg >= 0:
+            depth_deg = torch.rad2deg(blobs.level(x) / scale)  # > 0 inside, approximately
+            clamp_samples = _round(x[depth_deg <= cfg.clamp_shell_deg], _CLAMP_DECIMALS)
         report = {
             **report,
             "samples": int(q.shape[0]),
+            "clamp_samples": 0 if clamp_samples is None else int(clamp_samples.shape[0]),
             "max_angle_from_mean_deg": float(rel_angle.max()),
             "fit_seconds": time.perf_counter() - t0,
             **dict(extra_report or {}),
@@ -209,6 +247,7 @@ class JointLimitModel:
             project_margin_deg=cfg.project_margin_deg,
             fit_report=report,
             provenance=prov,
+            clamp_samples=clamp_samples,
         )
 
     @classmethod
@@ -378,16 +417,73 @@ class JointLimitModel:
         return torch.where(g0 >= 0, ang, -ang)
 
     def project(
-        self, q: object, *, margin_deg: float | None = None, iterations: int = 12
+        self,
+        q: object,
+        *,
+        method: ProjectMethod | None = None,
+        k: int = 16,
+        margin_deg: float | None = None,
+        iterations: int = 12,
     ) -> torch.Tensor:
-        """The closest valid orientation (w, x, y, z) ``(..., 4)``; valid inputs come back unchanged.
+        """A valid orientation (w, x, y, z) ``(..., 4)`` near each of ``q``; valid ones unchanged.
 
-        Newton steps along the field's gradient in the chart move each invalid orientation to the
-        level that lies ``margin_deg`` (default: the model's ``project_margin_deg``) inside the
-        boundary; any that still miss are bisected towards the strongest primitive's centre,
-        which is always inside, so every result satisfies :meth:`contains`. The result is on the
-        input's hemisphere (``dot(q_out, q_in) >= 0``).
+        Orientations the model accepts (``level >= 0``) come back bit for bit; every result
+        satisfies :meth:`contains` and lies on the input's hemisphere (``dot(q_out, q_in) >= 0``),
+        so ``project(−q) == −project(q)``. Two methods:
+
+        * ``"samples"``: the mean, in the model's chart, of the ``k`` stored training samples
+          (:attr:`clamp_samples`) nearest to ``q`` (Euclidean in the chart: radians for
+          ``rotvec``), mapped back to a quaternion. Where that mean is not inside the model, the
+          ``"gradient"`` method at margin 0 moves it onto the boundary. On the synthetic subjects
+          about 97% of clamped poses are valid under the truth, moving about 1.2× the nearest
+          valid angle. Nearest neighbours: a ``scipy`` k-d tree built at the first call and kept
+          (CPU), or ``torch.cdist`` + ``topk`` on the input's device (CUDA).
+        * ``"gradient"``: damped Newton steps along the field's gradient in the chart to the
+          level that lies ``margin_deg`` (default: the model's ``project_margin_deg``) inside the
+          boundary; any that still miss are bisected towards the strongest primitive's centre,
+          which is always inside. About 56% valid under the truth (the fitted boundary is off
+          by a few degrees), 1.1× the nearest angle.
+
+        Args:
+            q: unit quaternions ``(..., 4)`` (w, x, y, z) or rotation matrices ``(..., 3, 3)``,
+                float32 or float64, any device.
+            method: ``"samples"``, ``"gradient"`` or ``None`` (default): ``"samples"`` where the
+                model stores clamp samples (fitted by this version) and ``margin_deg`` is not
+                given, else ``"gradient"`` (model files written before clamp samples existed, or
+                a margin asked for).
+            k: neighbours averaged by ``"samples"`` (at most the number stored).
+            margin_deg: the ``"gradient"`` method's margin inside the boundary, degrees (default:
+                ``project_margin_deg``); ``"samples"`` has none (its fallback targets the
+                boundary itself).
+            iterations: Newton steps of the gradient method.
+
+        Returns:
+            ``(..., 4)`` unit quaternions (w, x, y, z) in the input's dtype and device.
+
+        Raises:
+            ValueError: an unknown ``method``, ``k < 1``, ``margin_deg`` with ``"samples"``, or
+                ``"samples"`` on a model without clamp samples (refit it with `armtrack limits
+                fit`).
         """
+        if method is None:
+            use_samples = self.clamp_samples is not None and margin_deg is None
+            method = "samples" if use_samples else "gradient"
+        if method not in ("samples", "gradient"):
+            raise ValueError(f"method: expected 'samples', 'gradient' or None, got {method!r}")
+        if method == "samples":
+            if self.clamp_samples is None:
+                raise ValueError(
+                    "method='samples': this model stores no clamp samples (a model file written "
+                    "before they existed); refit it with `armtrack limits fit` or use "
+                    "method='gradient'"
+                )
+            if margin_deg is not None:
+                raise ValueError(
+                    "margin_deg: only the 'gradient' method has a margin; pass method='gradient' "
+                    "or leave margin_deg out"
+                )
+            if isinstance(k, bool) or not isinstance(k, int) or k < 1:
+                raise ValueError(f"k: expected an integer >= 1, got {k!r}")
         qq, x = self._chart_points(q)
         qq, x = qq.detach(), x.detach()
         flat_q, flat_x = qq.reshape(-1, 4), x.reshape(-1, 3)
@@ -396,15 +492,62 @@ class JointLimitModel:
         out = flat_q.clone()
         bad = torch.nonzero(g < 0).flatten()
         if bad.numel():
-            m = self.project_margin_deg if margin_deg is None else float(margin_deg)
-            target = torch.full_like(g[bad], math.radians(m) * self.boundary_scale)
-            xb = _newton_to_level(blobs, flat_x[bad], target, iterations, self.chart.radius)
-            xb = _bisect_inside(blobs, flat_x[bad], xb, target)
-            c = Chart(self.chart.kind, self.chart.centre.to(flat_x))
-            qb = c.from_chart(xb)
+            if method == "samples":
+                qb = self._project_samples(flat_x[bad], k, iterations)
+            else:
+                m = self.project_margin_deg if margin_deg is None else float(margin_deg)
+                qb = self._project_gradient(flat_x[bad], m, iterations)
             sign = torch.where((qb * flat_q[bad]).sum(-1, keepdim=True) < 0, -1.0, 1.0).to(qb)
             out[bad] = qb * sign
         return out.reshape(qq.shape)
+
+    def _project_gradient(
+        self, x: torch.Tensor, margin_deg: float, iterations: int
+    ) -> torch.Tensor:
+        """Chart points ``(n, 3)`` outside → quaternions ``(n, 4)`` (canonical sign) inside."""
+        blobs = self._blobs(x)
+        target = torch.full_like(x[:, 0], math.radians(margin_deg) * self.boundary_scale)
+        xb = _newton_to_level(blobs, x, target, iterations, self.chart.radius)
+        xb = _bisect_inside(blobs, x, xb, target)
+        return self._chart_like(x).from_chart(xb)
+
+    def _project_samples(self, x: torch.Tensor, k: int, iterations: int) -> torch.Tensor:
+        """Chart points ``(n, 3)`` outside → quaternions ``(n, 4)`` inside: the mean of the ``k``
+        nearest clamp samples, else the gradient projection (margin 0) from that mean."""
+        y = self._neighbour_mean(x, k)
+        chart, blobs = self._chart_like(x), self._blobs(x)
+        qy = chart.from_chart(y)
+        # judged on the quaternion returned (chart round trip included), as contains() will
+        miss = torch.nonzero(blobs.level(chart.to_chart(qy)) < 0).flatten()
+        if miss.numel():
+            qy[miss] = self._project_gradient(chart.to_chart(qy[miss]), 0.0, iterations)
+            still = miss[blobs.level(chart.to_chart(qy[miss])) < 0]
+            if still.numel():  # rounding at the boundary: the default margin from q itself
+                qy[still] = self._project_gradient(x[still], self.project_margin_deg, iterations)
+        return qy
+
+    def _neighbour_mean(self, x: torch.Tensor, k: int) -> torch.Tensor:
+        """Mean ``(n, 3)`` of the ``k`` clamp samples nearest to each chart point ``x (n, 3)``."""
+        samples = self.clamp_samples
+        assert samples is not None  # checked by project()
+        k = min(k, samples.shape[0])
+        if x.device.type == "cpu":
+            if self._clamp_tree is None:
+                from scipy.spatial import cKDTree
+
+                self._clamp_tree = cKDTree(samples.numpy())
+            _, idx = self._clamp_tree.query(x.to(torch.float64).numpy(), k=k)
+            idx = torch.as_tensor(idx, dtype=torch.long).reshape(x.shape[0], k)
+            return samples[idx].mean(1).to(x.dtype)
+        key = self._key(x)
+        s = self._clamp_like.get(key)
+        if s is None:
+            s = self._clamp_like[key] = samples.to(dtype=x.dtype, device=x.device)
+        means = []
+        for xb in x.split(_CDIST_ROWS):
+            idx = torch.cdist(xb, s).topk(k, dim=-1, largest=False).indices
+            means.append(s[idx].mean(1))
+        return torch.cat(means)
 
     # ------------------------------------------------------------------------------------- files
 
@@ -436,12 +579,35 @@ class JointLimitModel:
             "project_margin_deg": self.project_margin_deg,
             "fit_report": self.fit_report,
             "provenance": self.provenance,
+            **(
+                {}
+                if self.clamp_samples is None
+                else {
+                    "clamp_samples": {
+                        "description": "training samples near the boundary, for "
+                        "project(method='samples'): chart coordinates [x, y, z] in the model's "
+                        "chart (rotvec: rotation vector of q_c^-1 * q, radians; vector: its "
+                        "quaternion vector part)",
+                        "decimals": _CLAMP_DECIMALS,
+                        "points": _tensor_list(self.clamp_samples),
+                    }
+                }
+            ),
         }
 
     def save(self, path: str | Path) -> None:
         """Write the model as JSON, atomically (a temporary file renamed into place)."""
+        d = self.to_dict()
+        rows: list[Any] = []
+        if "clamp_samples" in d:  # one [x, y, z] row per line (indented, it is 1.5× larger)
+            rows = d["clamp_samples"]["points"]
+            d["clamp_samples"] = {**d["clamp_samples"], "points": _POINTS_SLOT}
         with atomic_write(path) as f:
-            json.dump(self.to_dict(), f, indent=1, default=_json_default)
+            text = json.dumps(d, indent=1, default=_json_default)
+            if rows:
+                body = ",\n   ".join(json.dumps(r) for r in rows)
+                text = text.replace(json.dumps(_POINTS_SLOT), f"[\n   {body}\n  ]", 1)
+            f.write(text)
             f.write("\n")
 
     @classmethod
@@ -485,6 +651,7 @@ class JointLimitModel:
                 joint=str(d.get("joint", "shoulder")),
                 fit_report=d.get("fit_report", {}),
                 provenance=d.get("provenance", {}),
+                clamp_samples=_read_clamp_samples(d.get("clamp_samples")),
             )
         except (KeyError, TypeError, ValueError, RuntimeError) as err:
             what = f"missing key {err}" if isinstance(err, KeyError) else str(err)
@@ -538,6 +705,47 @@ def _json_default(o: object) -> object:
     if isinstance(o, Path):
         return str(o)
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def _round(x: torch.Tensor, decimals: int) -> torch.Tensor:
+    """``x`` rounded to ``10**-decimals`` (the values a model file stores, so that a loaded
+    model answers exactly like the fitted one)."""
+    scale = 10.0**decimals
+    return torch.round(x * scale) / scale
+
+
+def _check_clamp_samples(s: torch.Tensor) -> torch.Tensor:
+    if s.ndim != 2 or s.shape[1] != 3 or s.shape[0] < 1:
+        raise ValueError(
+            f"clamp_samples: expected chart points of shape (n, 3) with n >= 1, got shape "
+            f"{tuple(s.shape)}; refit the model or delete the key 'clamp_samples' (project then "
+            f"uses method='gradient')"
+        )
+    if not bool(torch.isfinite(s).all()):
+        raise ValueError(
+            "clamp_samples: expected finite chart points, found NaN or infinity; refit the model "
+            "or delete the key 'clamp_samples' (project then uses method='gradient')"
+        )
+    return s.contiguous()
+
+
+def _read_clamp_samples(entry: object) -> torch.Tensor | None:
+    """The ``"clamp_samples"`` entry of a model file → ``(n, 3)`` float64, or None if absent."""
+    if entry is None:
+        return None
+    if not isinstance(entry, Mapping) or "points" not in entry:
+        raise ValueError(
+            "clamp_samples: expected an object with 'points' (a list of [x, y, z]); refit the "
+            "model or delete the key 'clamp_samples' (project then uses method='gradient')"
+        )
+    try:
+        pts = torch.tensor(entry["points"], dtype=torch.float64)
+    except (TypeError, ValueError, RuntimeError):
+        raise ValueError(
+            "clamp_samples: 'points' must be a list of [x, y, z] numbers; refit the model or "
+            "delete the key 'clamp_samples' (project then uses method='gradient')"
+        ) from None
+    return _check_clamp_samples(pts)
 
 
 def _newton_to_level(

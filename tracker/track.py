@@ -249,7 +249,7 @@ class SequenceTracker:
         q_new, b_new = res.shoulder_q[0], res.elbow_rad[0]
         status = res.status[0]
         if self.clamp_shoulder and float(terms_outside(res)) > 0:
-            q_new = limits.project(q_new)  # type: ignore[union-attr]  # inside: unchanged anyway
+            q_new = limits.project(q_new, method="gradient")  # type: ignore[union-attr]
         if self.clamp_elbow:
             b_new = b_new.clamp(*self._elbow_range)
         changed = not (

@@ -208,7 +208,7 @@ def test_distance_roughly_matches_angle_to_projection(
 ) -> None:
     q = probes["outside"]
     d = -model.distance_deg(q)
-    moved = torch.rad2deg(geodesic_angle(q, model.project(q, margin_deg=0.0)))
+    moved = torch.rad2deg(geodesic_angle(q, model.project(q, method="gradient", margin_deg=0.0)))
     ratio = (moved / d).median()
     assert 0.5 <= float(ratio) <= 2.0, f"median moved/distance = {float(ratio):.3f}"
 
@@ -291,6 +291,7 @@ def test_save_is_atomic(
         raise OSError("disk full")
 
     monkeypatch.setattr(lm.json, "dump", boom)
+    monkeypatch.setattr(lm.json, "dumps", boom)
     with pytest.raises(OSError, match="disk full"):
         model.save(p)
     with pytest.raises(OSError, match="disk full"):
