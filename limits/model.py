@@ -42,8 +42,16 @@ from pydantic.dataclasses import dataclass
 
 from ._checks import as_float_tensor, check_rotation_matrix, check_unit_quaternion
 from .chart import Chart
+from .clamp import (
+    bisect_inside,
+    boundary_scale,
+    check_clamp_samples,
+    newton_to_level,
+    read_clamp_samples,
+    round_to,
+)
 from .config import STRICT, config_to_dict, load_config
-from .field import BlobField, _activations
+from .field import BlobField
 from .fileio import atomic_write
 from .fit import GuidedFitConfig, PaperFitConfig, fit_guided, fit_paper
 from .frames import frames_from_markers
@@ -149,7 +157,7 @@ class JointLimitModel:
         self.clamp_samples = (
             None
             if clamp_samples is None
-            else _check_clamp_samples(torch.as_tensor(clamp_samples, dtype=torch.float64))
+            else check_clamp_samples(torch.as_tensor(clamp_samples, dtype=torch.float64))
         )
         self._clamp_tree: Any = None  # scipy cKDTree over clamp_samples, built at first use
         self._clamp_like: dict[tuple[torch.dtype, str], torch.Tensor] = {}
@@ -216,11 +224,11 @@ class JointLimitModel:
             )
         else:
             blobs, report = fit_guided(x, cfg.guided, k=cfg.stickiness, iso=cfg.iso, seed=cfg.seed)
-        scale = _boundary_scale(blobs, chart, x)
+        scale = boundary_scale(blobs, chart, x)
         clamp_samples = None
         if cfg.clamp_shell_deg >= 0:
             depth_deg = torch.rad2deg(blobs.level(x) / scale)  # > 0 inside, approximately
-            clamp_samples = _round(x[depth_deg <= cfg.clamp_shell_deg], _CLAMP_DECIMALS)
+            clamp_samples = round_to(x[depth_deg <= cfg.clamp_shell_deg], _CLAMP_DECIMALS)
         report = {
             **report,
             "samples": int(q.shape[0]),
@@ -411,7 +419,7 @@ class JointLimitModel:
         x = x.detach()
         blobs = self._blobs(x)
         g0 = blobs.level(x)
-        xb = _newton_to_level(blobs, x, torch.zeros_like(g0), iterations, self.chart.radius)
+        xb = newton_to_level(blobs, x, torch.zeros_like(g0), iterations, self.chart.radius)
         c = Chart(self.chart.kind, self.chart.centre.to(x))
         ang = torch.rad2deg(geodesic_angle(qq.detach(), c.from_chart(xb)))
         return torch.where(g0 >= 0, ang, -ang)
@@ -507,8 +515,8 @@ class JointLimitModel:
         """Chart points ``(n, 3)`` outside → quaternions ``(n, 4)`` (canonical sign) inside."""
         blobs = self._blobs(x)
         target = torch.full_like(x[:, 0], math.radians(margin_deg) * self.boundary_scale)
-        xb = _newton_to_level(blobs, x, target, iterations, self.chart.radius)
-        xb = _bisect_inside(blobs, x, xb, target)
+        xb = newton_to_level(blobs, x, target, iterations, self.chart.radius)
+        xb = bisect_inside(blobs, x, xb, target)
         return self._chart_like(x).from_chart(xb)
 
     def _project_samples(self, x: torch.Tensor, k: int, iterations: int) -> torch.Tensor:
@@ -651,7 +659,7 @@ class JointLimitModel:
                 joint=str(d.get("joint", "shoulder")),
                 fit_report=d.get("fit_report", {}),
                 provenance=d.get("provenance", {}),
-                clamp_samples=_read_clamp_samples(d.get("clamp_samples")),
+                clamp_samples=read_clamp_samples(d.get("clamp_samples")),
             )
         except (KeyError, TypeError, ValueError, RuntimeError) as err:
             what = f"missing key {err}" if isinstance(err, KeyError) else str(err)
@@ -705,112 +713,3 @@ def _json_default(o: object) -> object:
     if isinstance(o, Path):
         return str(o)
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")
-
-
-def _round(x: torch.Tensor, decimals: int) -> torch.Tensor:
-    """``x`` rounded to ``10**-decimals`` (the values a model file stores, so that a loaded
-    model answers exactly like the fitted one)."""
-    scale = 10.0**decimals
-    return torch.round(x * scale) / scale
-
-
-def _check_clamp_samples(s: torch.Tensor) -> torch.Tensor:
-    if s.ndim != 2 or s.shape[1] != 3 or s.shape[0] < 1:
-        raise ValueError(
-            f"clamp_samples: expected chart points of shape (n, 3) with n >= 1, got shape "
-            f"{tuple(s.shape)}; refit the model or delete the key 'clamp_samples' (project then "
-            f"uses method='gradient')"
-        )
-    if not bool(torch.isfinite(s).all()):
-        raise ValueError(
-            "clamp_samples: expected finite chart points, found NaN or infinity; refit the model "
-            "or delete the key 'clamp_samples' (project then uses method='gradient')"
-        )
-    return s.contiguous()
-
-
-def _read_clamp_samples(entry: object) -> torch.Tensor | None:
-    """The ``"clamp_samples"`` entry of a model file → ``(n, 3)`` float64, or None if absent."""
-    if entry is None:
-        return None
-    if not isinstance(entry, Mapping) or "points" not in entry:
-        raise ValueError(
-            "clamp_samples: expected an object with 'points' (a list of [x, y, z]); refit the "
-            "model or delete the key 'clamp_samples' (project then uses method='gradient')"
-        )
-    try:
-        pts = torch.tensor(entry["points"], dtype=torch.float64)
-    except (TypeError, ValueError, RuntimeError):
-        raise ValueError(
-            "clamp_samples: 'points' must be a list of [x, y, z] numbers; refit the model or "
-            "delete the key 'clamp_samples' (project then uses method='gradient')"
-        ) from None
-    return _check_clamp_samples(pts)
-
-
-def _newton_to_level(
-    blobs: BlobField, x: torch.Tensor, target: torch.Tensor, iterations: int, chart_radius: float
-) -> torch.Tensor:
-    """Move chart points ``x (n, 3)`` along ``∇g`` until ``g(x) = target`` (damped Newton).
-
-    Points stop as soon as they are within 1e-4 of their target level (far below the model's
-    accuracy); only the others are evaluated again.
-    """
-    max_step = 0.25 * chart_radius
-    y = x.reshape(-1, 3).clone()
-    tgt = target.reshape(-1)
-    active = torch.arange(y.shape[0], device=y.device)
-    for _ in range(iterations):
-        if active.numel() == 0:
-            break
-        ya = y[active]
-        g, grad = blobs.level_and_grad(ya)
-        err = tgt[active] - g
-        moving = err.abs() >= 1e-4
-        gn2 = (grad * grad).sum(-1).clamp_min(1e-12)
-        step = (err / gn2).unsqueeze(-1) * grad
-        sn = torch.linalg.vector_norm(step, dim=-1, keepdim=True)
-        step = step * torch.clamp(max_step / sn.clamp_min(1e-30), max=1.0)
-        y[active] = torch.where(moving.unsqueeze(-1), ya + step, ya)
-        active = active[moving]
-    return y.reshape(x.shape)
-
-
-def _bisect_inside(
-    blobs: BlobField, x: torch.Tensor, xb: torch.Tensor, target: torch.Tensor
-) -> torch.Tensor:
-    """Where Newton's result ``xb`` is not inside, bisect from ``x`` towards a primitive centre."""
-    g = blobs.level(xb)
-    miss = g < 0
-    if not bool(miss.any()):
-        return xb
-    xs = x[miss]
-    # The centre of the primitive with the largest activation at x (its own level is >= k > 0).
-    c, e, k = blobs.centres.to(xs), blobs.radii.to(xs), blobs.stickiness
-    a = _activations(xs, c, e, k)
-    centre = c[a.argmax(-1)]
-    lo = torch.zeros(xs.shape[0], 1, dtype=xs.dtype, device=xs.device)  # outside end
-    hi = torch.ones_like(lo)  # inside end (the centre)
-    t_target = target[miss]
-    for _ in range(40):
-        mid = 0.5 * (lo + hi)
-        gm = blobs.level(xs + mid * (centre - xs))
-        ok = (gm >= t_target).unsqueeze(-1)
-        hi = torch.where(ok, mid, hi)
-        lo = torch.where(ok, lo, mid)
-    out = xb.clone()
-    out[miss] = xs + hi * (centre - xs)
-    return out
-
-
-def _boundary_scale(blobs: BlobField, chart: Chart, x: torch.Tensor) -> float:
-    """Median ``|∇g|`` per radian of rotation at boundary points of the fitted surface."""
-    g = blobs.level(x)
-    # Samples nearest the surface, moved onto it.
-    near = x[torch.argsort(g.abs())[: min(2000, x.shape[0])]]
-    xb = _newton_to_level(
-        blobs, near, torch.zeros(near.shape[0], dtype=near.dtype), 12, chart.radius
-    )
-    _, grad = blobs.level_and_grad(xb)
-    per_rad = torch.linalg.vector_norm(grad, dim=-1) / chart.angle_scale(xb)
-    return float(per_rad.median())
