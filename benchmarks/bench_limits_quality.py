@@ -37,6 +37,7 @@ COLUMNS = (
     "clamp_success_when_rejected",
     "clamp_lands_inside",
     "clamp_excess_ratio",
+    "clamp_excess_when_rejected",
 )
 
 

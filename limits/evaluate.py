@@ -18,8 +18,9 @@ Metrics (one row per model; fractions in [0, 1], angles in degrees):
   ``clamp_moved_deg_median`` = median geodesic angle moved; ``clamp_nearest_deg_median`` =
   median true angle to the nearest valid orientation; ``clamp_excess_ratio`` = the median over
   poses of moved / nearest (1 is optimal; below 1 means the clamp stopped short of the valid set);
-  ``clamp_success_when_rejected`` = ``clamp_success`` among the poses the model rejects (the
-  clamp's quality apart from what the model wrongly accepts);
+  ``clamp_success_when_rejected`` and ``clamp_excess_when_rejected`` = ``clamp_success`` and
+  ``clamp_excess_ratio`` among the poses the model rejects (the clamp's quality apart from what
+  the model wrongly accepts, which it leaves where they are: ratio 0);
 * ``seconds`` — the time the model took to answer all the queries.
 
 The truth itself (:class:`~limits.synth.SyntheticSubject`, whose ``project`` is the exact nearest
@@ -58,6 +59,7 @@ METRICS = (
     "clamp_nearest_deg_median",
     "clamp_excess_ratio",
     "clamp_success_when_rejected",
+    "clamp_excess_when_rejected",
     "uniform_clamp_success",
     "uniform_clamp_excess_ratio",
     "seconds",
@@ -121,7 +123,8 @@ def _clamp_stats(
 ) -> dict[str, float]:
     if len(q) == 0:
         return dict.fromkeys(
-            ("success", "inside", "moved", "nearest", "ratio", "rejected"), math.nan
+            ("success", "inside", "moved", "nearest", "ratio", "rejected", "ratio_rejected"),
+            math.nan,
         )
     p = _project(model, q)
     ok = subject.contains(p)
@@ -135,6 +138,7 @@ def _clamp_stats(
         "moved": _median(moved),
         "nearest": _median(nearest_deg),
         "ratio": _median(ratio),
+        "ratio_rejected": _median(ratio[rejected]),
     }
 
 
@@ -226,6 +230,7 @@ def evaluate(
                 "clamp_nearest_deg_median": cb["nearest"],
                 "clamp_excess_ratio": cb["ratio"],
                 "clamp_success_when_rejected": cb["rejected"],
+                "clamp_excess_when_rejected": cb["ratio_rejected"],
                 "uniform_clamp_success": cu["success"],
                 "uniform_clamp_excess_ratio": cu["ratio"],
                 "seconds": seconds,

@@ -429,7 +429,7 @@ class JointLimitModel:
         q: object,
         *,
         method: ProjectMethod | None = None,
-        k: int = 16,
+        k: int = 8,
         margin_deg: float | None = None,
         iterations: int = 12,
     ) -> torch.Tensor:
@@ -442,9 +442,10 @@ class JointLimitModel:
         * ``"samples"``: the mean, in the model's chart, of the ``k`` stored training samples
           (:attr:`clamp_samples`) nearest to ``q`` (Euclidean in the chart: radians for
           ``rotvec``), mapped back to a quaternion. Where that mean is not inside the model, the
-          ``"gradient"`` method at margin 0 moves it onto the boundary. On the synthetic subjects
-          about 97% of clamped poses are valid under the truth, moving about 1.2× the nearest
-          valid angle. Nearest neighbours: a ``scipy`` k-d tree built at the first call and kept
+          ``"gradient"`` method at margin 0 moves it onto the boundary. On the default synthetic
+          subject 94% of the clamped poses near the boundary are valid under the truth, moving
+          1.24× the nearest valid angle (median); a larger ``k`` lands deeper inside (k = 16:
+          98%, 1.28×). Nearest neighbours: a ``scipy`` k-d tree built at the first call and kept
           (CPU), or ``torch.cdist`` + ``topk`` on the input's device (CUDA).
         * ``"gradient"``: damped Newton steps along the field's gradient in the chart to the
           level that lies ``margin_deg`` (default: the model's ``project_margin_deg``) inside the
@@ -459,7 +460,8 @@ class JointLimitModel:
                 model stores clamp samples (fitted by this version) and ``margin_deg`` is not
                 given, else ``"gradient"`` (model files written before clamp samples existed, or
                 a margin asked for).
-            k: neighbours averaged by ``"samples"`` (at most the number stored).
+            k: neighbours averaged by ``"samples"`` (at most the number stored); more is safer
+                and moves farther.
             margin_deg: the ``"gradient"`` method's margin inside the boundary, degrees (default:
                 ``project_margin_deg``); ``"samples"`` has none (its fallback targets the
                 boundary itself).
