@@ -1,6 +1,6 @@
 """Batch throughput: one worker vs a local pool vs a local Ray cluster, on the same grid.
 
-The grid: the bundled inverted-arm scene cut into two scenes (frames 0:20 and 20:40) × four
+The grid: the bundled inverted-arm scene listed twice (two scene labels, frames ``0:F``) × four
 settings (``fit.prior`` none / elbow and two robust scales) = 8 short runs, plus the two stereo
 tasks they share. Each configuration runs the whole experiment from an empty RUNS folder
 (stereo, tracking, summary; no report), every task single-threaded, so the numbers compare the
@@ -11,7 +11,7 @@ compared byte for byte.
 
 Usage::
 
-    python benchmarks/bench_batch.py [--repeat 2] [--frames 20] [--out results/bench_batch.json]
+    python benchmarks/bench_batch.py [--repeat 2] [--frames 40] [--out results/bench_batch.json]
 """
 
 from __future__ import annotations
@@ -42,7 +42,7 @@ def experiment(path: Path, frames: int) -> Path:
         "name": "bench_batch",
         "scenes": [
             {"dir": scene, "frames": f"0:{frames}", "name": "first"},
-            {"dir": scene, "frames": f"{frames}:{2 * frames}", "name": "second"},
+            {"dir": scene, "frames": f"0:{frames}", "name": "second"},
         ],
         "base_set": {"figures": False},
         "grid": {"fit.prior": ["none", "elbow"], "fit.robust_scale_mm": [20.0, 30.0]},
@@ -54,7 +54,7 @@ def experiment(path: Path, frames: int) -> Path:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--repeat", type=int, default=2)
-    ap.add_argument("--frames", type=int, default=20, help="frames per scene (2 scenes)")
+    ap.add_argument("--frames", type=int, default=40, help="frames per scene (2 scenes, ≤ 40)")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--no-ray", action="store_true")
     ap.add_argument("--out", type=Path, default=REPO / "results" / "bench_batch.json")
