@@ -118,7 +118,7 @@ def bisect_inside(
     lo = torch.zeros(xs.shape[0], 1, dtype=xs.dtype, device=xs.device)  # outside end
     hi = torch.ones_like(lo)  # inside end (the centre)
     t_target = target[miss]
-    for _ in range(40):
+    for _ in range(30):  # 30 halvings: to ~1e-9 of a segment at most a chart's width (~2π) long
         mid = 0.5 * (lo + hi)
         gm = blobs.level(xs + mid * (centre - xs))
         ok = (gm >= t_target).unsqueeze(-1)

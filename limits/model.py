@@ -546,7 +546,9 @@ class JointLimitModel:
                 from scipy.spatial import cKDTree
 
                 self._clamp_tree = cKDTree(samples.numpy())
-            _, idx = self._clamp_tree.query(x.to(torch.float64).numpy(), k=k)
+            _, idx = self._clamp_tree.query(
+                x.to(torch.float64).numpy(), k=k, workers=torch.get_num_threads()
+            )
             idx = torch.as_tensor(idx, dtype=torch.long).reshape(x.shape[0], k)
             return samples[idx].mean(1).to(x.dtype)
         key = self._key(x)
