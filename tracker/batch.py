@@ -59,6 +59,7 @@ from typing import Any
 from limits.fileio import atomic_write
 
 from .experiment import Plan, Task
+from .report_data import LEADING_COLUMNS, METRIC_COLUMNS
 
 __all__ = [
     "BACKENDS",
@@ -81,20 +82,10 @@ log = logging.getLogger(__name__)
 RESULT_FILE = "result.json"
 BACKENDS = ("local", "ray")
 
-#: Metrics copied from each run's ``metrics.json`` into ``summary.csv`` (in this order).
-METRIC_COLUMNS = (
-    "frames",
-    "inverted_fraction",
-    "inverted_fraction_flexed",
-    "twist_error_deg_median",
-    "twist_error_deg_p95",
-    "twist_error_deg_median_flexed",
-    "elbow_error_mm_median",
-    "wrist_error_mm_median",
-    "wrist_error_mm_p95",
-    "elbow_flexion_error_deg_median",
-)
-LABEL_COLUMNS = ("scene", "motion", "rig", "noise_sigma", "seed", "setting")
+#: Label columns of ``summary.csv`` after ``run_id``; the metric columns (``METRIC_COLUMNS``,
+#: copied from each run's ``metrics.json``) come after ``status``: the contract that
+#: :mod:`tracker.report_data` reads.
+LABEL_COLUMNS = LEADING_COLUMNS[1:]
 TIMING_COLUMNS = (
     "run_id",
     "scene",

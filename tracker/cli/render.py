@@ -17,35 +17,18 @@ DEFAULT_SCENE = Path("sample_scenes/inverted_arm/scene.yaml")
 
 
 def parse_frames(spec: str | None, n_frames: int) -> range:
-    """``"A:B"`` (either end optional, B exclusive, clipped to the scene) or ``"A"`` → frames.
+    """``"A:B"`` (either end optional, B exclusive, clipped to the scene) or ``"A"`` → frames
+    (:func:`tracker.experiment.parse_frame_range`).
 
     Raises:
         typer.BadParameter: not of the form ``A:B`` with integers, or an empty range.
     """
-    if spec is None:
-        return range(n_frames)
-    parts = spec.split(":")
+    from ..experiment import parse_frame_range
+
     try:
-        if len(parts) == 1:
-            a = int(parts[0])
-            b = a + 1
-        elif len(parts) == 2:
-            a = int(parts[0]) if parts[0].strip() else 0
-            b = int(parts[1]) if parts[1].strip() else n_frames
-        else:
-            raise ValueError
-    except ValueError:
-        raise typer.BadParameter(
-            f"expected A:B (e.g. 0:10, 5:, :3) or one frame index, got {spec!r}"
-        ) from None
-    if a < 0 or b < 0:
-        raise typer.BadParameter(f"frame indices must be ≥ 0, got {spec!r}")
-    r = range(a, min(b, n_frames))
-    if len(r) == 0:
-        raise typer.BadParameter(
-            f"{spec!r} selects no frame (the scene has frames 0…{n_frames - 1})"
-        )
-    return r
+        return parse_frame_range(spec, n_frames)
+    except ValueError as err:
+        raise typer.BadParameter(str(err)) from None
 
 
 def render(
