@@ -60,6 +60,7 @@ from limits.fileio import atomic_write
 
 from .experiment import Plan, Task
 from .report_data import LEADING_COLUMNS, METRIC_COLUMNS
+from .report_data import TIMING_COLUMNS as _TIMING_VALUE_COLUMNS
 
 __all__ = [
     "BACKENDS",
@@ -86,19 +87,8 @@ BACKENDS = ("local", "ray")
 #: copied from each run's ``metrics.json``) come after ``status``: the contract that
 #: :mod:`tracker.report_data` reads.
 LABEL_COLUMNS = LEADING_COLUMNS[1:]
-TIMING_COLUMNS = (
-    "run_id",
-    "scene",
-    "setting",
-    "render_s",
-    "render_frames",
-    "stereo_s",
-    "stereo_frames",
-    "fit_s",
-    "fit_frames",
-    "fit_fps",
-    "attempts",
-)
+#: Columns of ``timings.csv``.
+TIMING_COLUMNS = ("run_id", "scene", "setting", *_TIMING_VALUE_COLUMNS)
 
 #: Environment variables that cap the threads of OpenMP / BLAS libraries in a worker.
 THREAD_ENV = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMEXPR_NUM_THREADS")

@@ -54,6 +54,7 @@ __all__ = [
     "TrackConfig",
     "TrackRun",
     "compare_with_without_limits",
+    "nan_to_none",
     "sequence_metrics",
     "synthetic_arm_cloud",
     "track_clouds",
@@ -707,17 +708,18 @@ def _write_json(path: Path, doc: Mapping[str, Any]) -> None:
         return str(o)
 
     with atomic_write(path) as f:
-        json.dump(_nan_to_none(doc), f, indent=1, default=default)
+        json.dump(nan_to_none(doc), f, indent=1, default=default)
         f.write("\n")
 
 
-def _nan_to_none(o: Any) -> Any:
+def nan_to_none(o: Any) -> Any:
+    """``o`` with every non-finite float replaced by ``None`` (JSON ``null``), recursively."""
     if isinstance(o, float) and not math.isfinite(o):
         return None
     if isinstance(o, dict):
-        return {k: _nan_to_none(v) for k, v in o.items()}
+        return {k: nan_to_none(v) for k, v in o.items()}
     if isinstance(o, list | tuple):
-        return [_nan_to_none(v) for v in o]
+        return [nan_to_none(v) for v in o]
     return o
 
 

@@ -351,7 +351,7 @@ def _clouds(n: int, seed: int = 0) -> list[np.ndarray]:
 
 
 def _in_process(model, cfg_dict: dict, clouds: list[np.ndarray], init=None) -> list[dict]:  # type: ignore[no-untyped-def]
-    from tracker.service.parse import nan_to_none
+    from tracker.track import nan_to_none
 
     cfg = load_config(TrackConfig, cfg_dict)
     tr = SequenceTracker(ArmBody(), cfg.fit, model, truth_init=init)

@@ -35,7 +35,6 @@ __all__ = [
     "decode_base64",
     "decode_image",
     "loads_object",
-    "nan_to_none",
     "parse_octet_stream",
 ]
 
@@ -308,14 +307,3 @@ def decode_image(data: bytes, name: str, size: tuple[int, int]) -> np.ndarray:
             f"calibration says {size[0]}x{size[1]} for this camera",
         )
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
-
-
-def nan_to_none(o: Any) -> Any:
-    """``o`` with every non-finite float replaced by ``None`` (JSON ``null``), recursively."""
-    if isinstance(o, float) and not math.isfinite(o):
-        return None
-    if isinstance(o, dict):
-        return {k: nan_to_none(v) for k, v in o.items()}
-    if isinstance(o, list | tuple):
-        return [nan_to_none(v) for v in o]
-    return o

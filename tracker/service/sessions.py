@@ -33,8 +33,8 @@ from limits.config import ConfigError, config_to_dict, load_config
 
 from ..body import ArmBody, load_body
 from ..cameras import CalibrationError, Rig, read_calibration
-from ..track import SequenceTracker, TrackConfig
-from .parse import ServiceError, as_transform, decode_image, nan_to_none
+from ..track import SequenceTracker, TrackConfig, nan_to_none
+from .parse import ServiceError, as_transform, decode_image
 from .schemas import SessionCreate
 
 __all__ = ["Session", "SessionStore", "build_session", "read_calibration_text"]
