@@ -10,7 +10,10 @@ import torch
 from hypothesis import HealthCheck, settings
 
 settings.register_profile(
-    "armtrack", max_examples=60, deadline=None, derandomize=True,
+    "armtrack",
+    max_examples=60,
+    deadline=None,
+    derandomize=True,
     suppress_health_check=[HealthCheck.too_slow],
 )
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "armtrack"))
