@@ -130,9 +130,14 @@ class FitConfig:
     elbow_max_deg: float = 150.0
     """Largest elbow flexion of the elbow range."""
     clamp: bool = True
-    """With a prior on, clamp each frame's result into the valid set after the fit: the shoulder by
-    ``model.project`` (the paper's clamp; valid orientations are left unchanged) and the elbow into
-    its range. The next frame starts from the clamped pose."""
+    """With a prior on, clamp each frame's result into the valid set after the fit: the elbow into
+    its range and, with ``clamp_shoulder``, the shoulder by ``model.project`` (the paper's clamp;
+    valid orientations are left unchanged). The next frame starts from the clamped pose."""
+    clamp_shoulder: bool = False
+    """Also clamp the shoulder (with ``clamp``). Off by default: on the inverted-arm scene the
+    shoulder field alone keeps the twist right, while the clamp moves the fitted shoulder away
+    from the data on the frames near the limit (wrist error 5.4 vs 4.3 mm) and costs iterations
+    in the next frame (252 vs 233)."""
     hand: Literal["capsule", "ellipsoid", "none"] = "capsule"
     """Hand model of the data term: a round capsule along the forearm (default), the renderer's
     flat ellipsoid, or none. The flat ellipsoid would make the upper arm's twist visible through

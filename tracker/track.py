@@ -197,7 +197,7 @@ class SequenceTracker:
         self.body, self.cfg, self.limits = body, cfg, limits
         self.viewpoints_mm = viewpoints_mm
         self.truth_init = truth_init
-        self.clamp_shoulder = cfg.clamp and cfg.prior in ("shoulder", "both")
+        self.clamp_shoulder = cfg.clamp and cfg.clamp_shoulder and cfg.prior in ("shoulder", "both")
         self.clamp_elbow = cfg.clamp and cfg.prior in ("elbow", "both")
         self._elbow_range = (math.radians(cfg.elbow_min_deg), math.radians(cfg.elbow_max_deg))
         self.q: torch.Tensor | None = None

@@ -7,7 +7,8 @@ fit:
   elbow_weight: 10.0
   elbow_min_deg: 0.0
   elbow_max_deg: 150.0
-  clamp: true
+  clamp: true            # elbow into its range after each frame (clamp_shoulder: also project the shoulder)
+  clamp_shoulder: false
   hand: capsule
   robust: geman_mcclure
   robust_scale_mm: 25.0

@@ -303,3 +303,25 @@ def test_demo_tracking_part_writes_the_comparison(model_path: Path, tmp_path: Pa
     ):
         assert (tmp_path / name).is_file(), name
     assert res["seconds"]["track"] > 0
+
+
+def test_shoulder_clamp_projects_a_fit_that_ends_outside(model) -> None:  # type: ignore[no-untyped-def]
+    """The data say 'twisted beyond the limit': without the shoulder clamp the (weight-1) prior
+    lets the fit stay outside; with it the frame's shoulder is projected into the valid set."""
+    body = ArmBody()
+    q = compose_swing_twist(
+        torch.tensor(60.0, dtype=torch.float64),
+        torch.tensor(60.0, dtype=torch.float64),
+        torch.tensor(150.0, dtype=torch.float64),
+    )
+    assert not bool(model.contains(q))
+    seq = [(i, synthetic_arm_cloud(q.numpy(), 80.0, body, T_SCENE, seed=i)) for i in range(2)]
+    init = (q.numpy(), 80.0)
+    free = track_clouds(seq, body, T_SCENE, FitConfig(), model, truth_init=init)
+    clamped = track_clouds(
+        seq, body, T_SCENE, FitConfig(clamp_shoulder=True), model, truth_init=init
+    )
+    assert free[-1].limit_field < 1.0  # left outside: the prior alone is a soft penalty
+    assert all(p.limit_field >= 1.0 for p in clamped)  # projected inside after every frame
+    est = np.array([p.shoulder_quaternion_wxyz for p in clamped])
+    assert bool(model.contains(torch.as_tensor(est)).all())
