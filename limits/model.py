@@ -160,7 +160,7 @@ class JointLimitModel:
             else check_clamp_samples(torch.as_tensor(clamp_samples, dtype=torch.float64))
         )
         self._clamp_tree: Any = None  # scipy cKDTree over clamp_samples, built at first use
-        self._clamp_like: dict[tuple[torch.dtype, str], torch.Tensor] = {}
+        self._clamp_like: dict[tuple[torch.dtype, torch.device], torch.Tensor] = {}
         self.chart = Chart(chart.kind, chart.centre.to(torch.float64))
         self.side = side
         self.reference = reference
@@ -170,11 +170,11 @@ class JointLimitModel:
         self.joint = joint
         self.fit_report = dict(fit_report or {})
         self.provenance = dict(provenance or {})
-        self._lookup: dict[tuple[torch.dtype, str], LookupGrid] = {}
+        self._lookup: dict[tuple[torch.dtype, torch.device], LookupGrid] = {}
         # the field and the chart in each dtype / device queried so far (built once, then reused)
-        self._fields: dict[tuple[torch.dtype, str], BlobField] = {}
-        self._charts: dict[tuple[torch.dtype, str], Chart] = {}
-        self._left_t: dict[tuple[torch.dtype, str], torch.Tensor] = {}
+        self._fields: dict[tuple[torch.dtype, torch.device], BlobField] = {}
+        self._charts: dict[tuple[torch.dtype, torch.device], Chart] = {}
+        self._left_t: dict[tuple[torch.dtype, torch.device], torch.Tensor] = {}
 
     # ------------------------------------------------------------------------------------ fitting
 
@@ -330,8 +330,8 @@ class JointLimitModel:
         n = torch.sqrt((v * v).sum(-1, keepdim=True) + 1e-30)
         return v * (2.0 * torch.atan2(n, r[..., :1]) / n)
 
-    def _key(self, like: torch.Tensor) -> tuple[torch.dtype, str]:
-        return (like.dtype, str(like.device))
+    def _key(self, like: torch.Tensor) -> tuple[torch.dtype, torch.device]:
+        return (like.dtype, like.device)
 
     def _chart_like(self, like: torch.Tensor) -> Chart:
         key = self._key(like)
@@ -367,7 +367,7 @@ class JointLimitModel:
         """Whether each orientation is humanly possible (``f >= iso``): bool ``(...)``."""
         _, x = self._chart_points(q)
         x = x.detach()
-        key = (x.dtype, str(x.device))
+        key = self._key(x)
         if key not in self._lookup:
             if x[..., 0].numel() < _LOOKUP_MIN_BATCH:
                 # Small batches: exact evaluation is cheaper than building the lookup grid.
@@ -528,9 +528,10 @@ class JointLimitModel:
         chart, blobs = self._chart_like(x), self._blobs(x)
         qy = chart.from_chart(y)
         # judged on the quaternion returned (chart round trip included), as contains() will
-        miss = torch.nonzero(blobs.level(chart.to_chart(qy)) < 0).flatten()
+        xy = chart.to_chart(qy)
+        miss = torch.nonzero(blobs.level(xy) < 0).flatten()
         if miss.numel():
-            qy[miss] = self._project_gradient(chart.to_chart(qy[miss]), 0.0, iterations)
+            qy[miss] = self._project_gradient(xy[miss], 0.0, iterations)
             still = miss[blobs.level(chart.to_chart(qy[miss])) < 0]
             if still.numel():  # rounding at the boundary: the default margin from q itself
                 qy[still] = self._project_gradient(x[still], self.project_margin_deg, iterations)

@@ -531,15 +531,14 @@ def run_batch(
             json.dump(plan.to_dict(), f, indent=1, default=str)
             f.write("\n")
         by_id = {t.id: t for t in plan.tasks}
-        state = {t.id: task_state(runs, t) for t in plan.tasks}
+        found = {t.id: read_result(runs / t.out) for t in plan.tasks}
+        state = {i: "pending" if r is None else str(r["status"]) for i, r in found.items()}
         if only_failed:
             todo = [t for t in plan.tasks if state[t.id] == "failed"]
         else:
             todo = [t for t in plan.tasks if state[t.id] == "pending"]
         skipped = len(plan.tasks) - len(todo)
-        prior_attempts = {
-            t.id: int((read_result(runs / t.out) or {}).get("attempts", 0)) for t in todo
-        }
+        prior_attempts = {t.id: int((found[t.id] or {}).get("attempts", 0)) for t in todo}
         for t in todo:
             state[t.id] = "pending"
         _log_line(
@@ -570,8 +569,8 @@ def run_batch(
                     _log_line(runs, "interrupted: run the same command again to resume")
         summary = write_summary(plan, runs)
         counts = {s: 0 for s in ("done", "failed", "pending")}
-        for t in plan.runs:
-            counts[task_state(runs, t)] += 1
+        for t in plan.runs:  # every task run here has ended, so `state` is what is on disk
+            counts[state[t.id]] += 1
         result = BatchResult(
             executed=executed,
             done=sum(1 for t in todo if state[t.id] == "done"),
@@ -724,6 +723,14 @@ def summary_rows(
     by_id = {t.id: t for t in tasks}
     header = ["run_id", *LABEL_COLUMNS, *override_keys, "status", *METRIC_COLUMNS, "error"]
     rows, timing = [], []
+    cache: dict[str, dict[str, Any] | None] = {}
+
+    def info_of(task: Task) -> dict[str, Any]:
+        """A dependency's ``result.json`` "info" (read once: several runs share a scene)."""
+        if task.id not in cache:
+            cache[task.id] = read_result(runs / task.out)
+        return dict((cache[task.id] or {}).get("info") or {})
+
     for t in sorted((t for t in tasks if t.kind == "track"), key=lambda t: t.id):
         result = read_result(runs / t.out)
         status = "pending" if result is None else result["status"]
@@ -742,14 +749,14 @@ def summary_rows(
             dep = by_id.get(d)
             if dep is None:
                 continue
-            dep_info = (read_result(runs / dep.out) or {}).get("info") or {}
+            dep_info = info_of(dep)
             if dep.kind == "clouds":
                 stage["stereo_s"] = dep_info.get("stereo_s")
                 stage["stereo_frames"] = dep_info.get("stereo_frames")
                 for d2 in dep.deps:
                     r = by_id.get(d2)
                     if r is not None and r.kind == "render":
-                        ri = (read_result(runs / r.out) or {}).get("info") or {}
+                        ri = info_of(r)
                         stage["render_s"] = ri.get("render_s")
                         stage["render_frames"] = ri.get("render_frames")
         fit_s, fit_frames = info.get("fit_s"), info.get("fit_frames")

@@ -591,22 +591,23 @@ def plan_experiment(exp: ExperimentConfig, source: str | Path | None = None) -> 
     override_keys = sorted({k for _, s in settings for k in s})
     clouds: dict[str, Task] = {}
     runs: list[Task] = []
+    # each setting resolved once (the same for every scene): name, overrides, config, stereo, prior
+    resolved: list[tuple[str, dict[str, Any], dict[str, Any], Any, bool]] = []
+    for name, over in settings:
+        where = f"setting {name!r}" if name else "the base config"
+        try:
+            cfg = load_config(TrackConfig, base, _as_overrides(exp.base_set) + _as_overrides(over))
+        except ConfigError as err:
+            raise ConfigError(f"{where}: {err}") from None
+        if cfg.fit.prior in ("shoulder", "both") and model_path is None:
+            raise ConfigError(
+                f"{where}: fit.prior={cfg.fit.prior} needs a joint-limit model; add "
+                "'limits: {model: MODEL.json}' or 'limits: {subject: ...}' to the experiment"
+            )
+        track = config_to_dict(cfg)
+        resolved.append((name, over, track, track["stereo"], cfg.fit.prior in ("shoulder", "both")))
     for e in scenes:
-        for name, over in settings:
-            where = f"setting {name!r}" if name else "the base config"
-            try:
-                cfg = load_config(
-                    TrackConfig, base, _as_overrides(exp.base_set) + _as_overrides(over)
-                )
-            except ConfigError as err:
-                raise ConfigError(f"{where}: {err}") from None
-            needs_model = cfg.fit.prior in ("shoulder", "both")
-            if needs_model and model_path is None:
-                raise ConfigError(
-                    f"{where}: fit.prior={cfg.fit.prior} needs a joint-limit model; add "
-                    "'limits: {model: MODEL.json}' or 'limits: {subject: ...}' to the experiment"
-                )
-            stereo = config_to_dict(cfg.stereo)
+        for name, over, track, stereo, needs_model in resolved:
             cid = f"{e.label}-{_digest(e.identity, e.frames, stereo, code)}"
             if cid not in clouds:
                 clouds[cid] = Task(
@@ -617,7 +618,6 @@ def plan_experiment(exp: ExperimentConfig, source: str | Path | None = None) -> 
                     spec={"scene_dir": e.scene_dir, "frames": e.frames, "stereo": stereo},
                     label={"scene": e.label},
                 )
-            track = config_to_dict(cfg)
             deps = [cid]
             if needs_model and limits_task is not None:
                 deps.append(limits_task.id)

@@ -285,11 +285,11 @@ def create_app(
             set_threads()
             t = torch.from_numpy(q)
             out: dict[str, Any] = {"model": name, "n": len(q)}
-            out["inside"] = m.contains(t).tolist()
+            out["inside"] = m.contains(t).numpy()
             if want_d:
-                out["distance_deg"] = m.distance_deg(t).tolist()
+                out["distance_deg"] = m.distance_deg(t).numpy()
             if want_f:
-                out["field"] = m.field(t).tolist()
+                out["field"] = m.field(t).numpy()
             return out
 
         return json_response(await run_in_threadpool(compute))
@@ -327,11 +327,11 @@ def create_app(
             set_threads()
             t = torch.from_numpy(q)
             p = m.project(t, margin_deg=margin)
-            out: dict[str, Any] = {"model": name, "n": len(q), "quaternions": p.tolist()}
+            out: dict[str, Any] = {"model": name, "n": len(q), "quaternions": p.numpy()}
             if matrices:
-                out["matrices"] = quaternion_to_matrix(p).tolist() if len(q) else []
-            out["moved_deg"] = torch.rad2deg(geodesic_angle(t, p)).tolist()
-            out["was_inside"] = m.contains(t).tolist()
+                out["matrices"] = quaternion_to_matrix(p).numpy() if len(q) else []
+            out["moved_deg"] = torch.rad2deg(geodesic_angle(t, p)).numpy()
+            out["was_inside"] = m.contains(t).numpy()
             return out
 
         return json_response(await run_in_threadpool(compute))
