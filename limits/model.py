@@ -51,7 +51,7 @@ from .clamp import (
     round_to,
 )
 from .config import STRICT, config_to_dict, load_config
-from .field import BlobField
+from .field import _FAST_CHUNK, BlobField, _needs_x_grad
 from .fileio import atomic_write
 from .fit import GuidedFitConfig, PaperFitConfig, fit_guided, fit_paper
 from .frames import frames_from_markers
@@ -175,6 +175,7 @@ class JointLimitModel:
         self._fields: dict[tuple[torch.dtype, torch.device], BlobField] = {}
         self._charts: dict[tuple[torch.dtype, torch.device], Chart] = {}
         self._left_t: dict[tuple[torch.dtype, torch.device], torch.Tensor] = {}
+        self._qtables: dict[tuple[torch.dtype, torch.device], tuple[torch.Tensor, ...]] = {}
 
     # ------------------------------------------------------------------------------------ fitting
 
@@ -330,6 +331,109 @@ class JointLimitModel:
         n = torch.sqrt((v * v).sum(-1, keepdim=True) + 1e-30)
         return v * (2.0 * torch.atan2(n, r[..., :1]) / n)
 
+    def _fast_level(self, q: torch.Tensor) -> torch.Tensor:
+        """The level ``(...)`` of unit quaternions ``q (..., 4)``, unchecked (``check=False``).
+
+        Values only (no autograd) of up to ``_FAST_CHUNK`` rows take :meth:`_fused_rows` (chart
+        map and field in one pass: what an optimiser's inner loop, a handful of poses per call and
+        so bound by the number of small ops, pays); larger batches, and anything that may be
+        differentiated, take the general path.
+        """
+        flat = q.reshape(-1, 4)
+        if flat.shape[0] > _FAST_CHUNK or _needs_x_grad(flat):
+            x = self._fast_chart(q)
+            return self._blobs(x).level(x)
+        return self._fused_rows(flat, False)[0].reshape(q.shape[:-1])
+
+    def _fused_rows(
+        self, flat: torch.Tensor, radius: bool
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """Level ``(n,)`` and, with ``radius``, the certified inside radius ``(n,)`` (radians) of
+        unit quaternions ``flat (n, 4)``, values only, in about 20 small ops.
+
+        The activations ``a_i = W₄ + x·W₀₋₂ + |x|²·W₃`` of :func:`limits.field._tables` only need
+        ``v·(W₀₋₂)`` and ``|x|``: with ``r = q_c⁻¹ ⊗ q = (w, v)`` and ``t = atan(|v| / w)``
+        (``±θ/2``, ``θ`` the angle of ``r``, signed like ``w``: the chart's ``w >= 0`` side), the
+        rotation-vector chart is ``x = v · 2t / |v|`` with ``|x|² = 4t²``, the vector chart
+        ``x = ±v``. One product with the cached ``[L | 2 L₁₋₃ W₀₋₂]`` gives ``r`` and the
+        projections together. The same values as the general path to rounding (a test pins them).
+
+        The radius (see :meth:`inside_radius_rad`): primitive ``i``'s own iso-sphere, of radius
+        ``ê_i = e_i √(1 − log(iso) / k)``, lies inside the valid set (``f >= f_i >= iso`` there),
+        so the chart ball of radius ``ρ = max_i (ê_i − |x − c_i|)`` around ``x`` does; a rotation
+        by ``α`` moves the rotation vector by at most ``α · (θ'/2) / sin(θ'/2)`` while its angle
+        stays below ``θ' = |x| + ρ < π`` (the norm of the log map's differential), and the
+        quaternion's vector part by at most ``α / 2`` while ``w`` keeps its sign.
+        """
+        key = self._key(flat)
+        tab = self._qtables.get(key)
+        if tab is None:
+            tab = self._qtables[key] = self._quaternion_tables(flat)
+        m_all, w3, w4, e, c1 = tab
+        rotvec = self.chart.kind == "rotvec"
+        w, v, vw = (flat @ m_all).split((1, 3, w3.shape[-1]), -1)
+        n = torch.linalg.vector_norm(v, dim=-1, keepdim=True)
+        if rotvec:  # the tables hold the factors 2 (of x·W) and 4 (of |x|²)
+            t = torch.atan(n / w)
+            s = t / n.clamp_min(torch.finfo(n.dtype).tiny)
+        else:
+            t, s = n, torch.copysign(torch.ones_like(w), w)
+        a = torch.addmm(w4, t * t, w3).addcmul_(s, vw)  # (n, P)
+        rad = None
+        if radius:
+            k = self.blobs.stickiness
+            # ê_i − |x − c_i| = e_i (√c1 − √(c1 − a_i / k)),  c1 = 1 − log(iso) / k
+            rho = (e * (math.sqrt(c1) - (a * (-1.0 / k)).add_(c1).clamp_min_(0.0).sqrt_())).amax(
+                -1, keepdim=True
+            )
+            if rotvec:
+                ax = 2.0 * t.abs()  # |x|, the angle of r
+                rho = torch.minimum(rho, 0.99 * (math.pi - ax))
+                rad = rho * torch.sinc((ax + rho) / (2.0 * math.pi))  # ρ · sin(θ'/2) / (θ'/2)
+            else:
+                rad = 2.0 * torch.minimum(rho, w.abs())
+            rad = rad.clamp_min(0.0)[:, 0]
+        m = a.amax(-1, keepdim=True)
+        lse = m + torch.log(a.sub_(m).exp_().sum(-1, keepdim=True))
+        return lse[:, 0], rad
+
+    def _quaternion_tables(self, like: torch.Tensor) -> tuple[Any, ...]:
+        """The cached tables of :meth:`_fused_rows`: ``[L | c L₁₋₃ W₀₋₂]`` ``(4, 4 + P)``,
+        ``c² W₃`` ``(1, P)``, ``W₄ − log iso`` ``(P,)`` (``L``: the chart centre's left product;
+        ``c = 2`` for ``rotvec``, 1 for ``vector``), the radii ``(P,)`` and ``1 − log(iso) / k``."""
+        lt = self._chart_like(like)._left_matrix(like).T
+        w, _ = self._blobs(like)._tables_like(lt)
+        c = 2.0 if self.chart.kind == "rotvec" else 1.0
+        m_all = torch.cat((lt, c * (lt[:, 1:] @ w[:3])), -1).contiguous()
+        log_iso = math.log(self.blobs.iso)
+        return (
+            m_all,
+            (c * c) * w[3:4].contiguous(),
+            w[4] - log_iso,
+            self._blobs(like).radii,
+            1.0 - log_iso / self.blobs.stickiness,
+        )
+
+    def inside_radius_rad(self, q: object, *, check: bool = True) -> torch.Tensor:
+        """A certified inside radius ``(...)``, radians: every orientation within this geodesic
+        angle of ``q`` is inside the model (``f >= iso``); 0 where ``q`` lies outside or no
+        primitive's own iso-sphere holds it.
+
+        A lower bound (from one primitive at a time, so well inside a blend of several it can be
+        much smaller than :meth:`distance_deg`), exact up to rounding and cheap: an optimiser may
+        skip the penalty — exactly 0 — for any step that stays within the radius. ``check`` as
+        for :meth:`penalty`.
+        """
+        if check:
+            q, _ = self._chart_points(q)
+        t = q.detach().reshape(-1, 4)  # type: ignore[union-attr]
+        parts = [
+            self._fused_rows(t[s : s + _FAST_CHUNK], True)[1]
+            for s in range(0, t.shape[0], _FAST_CHUNK)
+        ]
+        out = torch.cat(parts) if parts else t.new_zeros(0)  # type: ignore[arg-type]
+        return out.reshape(q.shape[:-1])  # type: ignore[union-attr]
+
     def _key(self, like: torch.Tensor) -> tuple[torch.dtype, torch.device]:
         return (like.dtype, like.device)
 
@@ -356,6 +460,8 @@ class JointLimitModel:
             q: unit quaternions ``(..., 4)`` (w, x, y, z) or rotation matrices ``(..., 3, 3)``.
             check: validate ``q`` (see :meth:`penalty` for ``check=False``).
         """
+        if not check:
+            return self._fast_level(q)  # type: ignore[arg-type]
         _, x = self._chart_points(q, check)
         return self._blobs(x).level(x)
 
@@ -396,18 +502,38 @@ class JointLimitModel:
         return self.penalty_residual(q, check=check) ** 2
 
     def penalty_residual(
-        self, q: object, *, check: bool = True, signed: bool = False
-    ) -> torch.Tensor:
+        self,
+        q: object,
+        *,
+        check: bool = True,
+        signed: bool = False,
+        return_inside_radius: bool = False,
+    ) -> Any:
         """``relu(−g / s)`` ``(...)``: the square root of :meth:`penalty`.
 
         The residual a least-squares solver (Gauss–Newton, Levenberg–Marquardt) needs for the
         penalty term; ``check`` as for :meth:`penalty`. With ``signed=True`` the ``relu`` is left
         out: ``−g / s``, negative inside (about minus the angle to the boundary in radians), whose
         derivative tells a solver where the penalty starts even from inside the valid set.
+
+        With ``return_inside_radius=True`` returns ``(residual, radius)``, ``radius`` being
+        :meth:`inside_radius_rad` (no autograd), computed in the same pass when ``check=False``:
+        a solver may skip the penalty for steps that stay within it.
         """
-        _, x = self._chart_points(q, check)
-        u = self._blobs(x).level(x) / -self.boundary_scale
-        return u if signed else torch.relu(u)
+        if not return_inside_radius:
+            u = self.level(q, check=check) / -self.boundary_scale
+            return u if signed else torch.relu(u)
+        if check:
+            q, _ = self._chart_points(q)
+        t: torch.Tensor = q  # type: ignore[assignment]
+        flat = t.reshape(-1, 4)
+        if flat.shape[0] <= _FAST_CHUNK and not _needs_x_grad(flat):
+            g, rad = self._fused_rows(flat, True)
+            g, rad = g.reshape(t.shape[:-1]), rad.reshape(t.shape[:-1])  # type: ignore[union-attr]
+        else:
+            g, rad = self.level(t, check=False), self.inside_radius_rad(t, check=False)
+        u = g / -self.boundary_scale
+        return (u if signed else torch.relu(u)), rad
 
     def distance_deg(self, q: object, *, iterations: int = 12) -> torch.Tensor:
         """Signed angle in degrees from each orientation to the model's boundary ``(...)``.
