@@ -72,7 +72,7 @@ import logging
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Literal
 
 import numpy as np
@@ -185,6 +185,10 @@ class FitConfig:
     ``straight_twists_deg`` about the upper arm (see :func:`tracker.track.track_clouds`)."""
     straight_twists_deg: tuple[float, ...] = (90.0, -90.0)
     """Extra twist hypotheses near a straight elbow, degrees (empty: none)."""
+    straight_twist_fractions: tuple[float, ...] = (1.0, 0.75, 0.5, 0.25)
+    """With the shoulder prior on, an extra twist start outside the learned range is turned back
+    toward the warm start to the first of these fractions of its twist that lies inside, and
+    dropped when none does: impossible poses are not tried (without the prior: the full twist)."""
     tie_tolerance: float = Field(1e-3, ge=0.0)
     """Another hypothesis replaces the warm start only when its objective is lower by more than
     this fraction (a pose and its half-turned twin are a tie: the track keeps its branch)."""
@@ -232,6 +236,13 @@ class ShoulderPrior:
         """``−g / s`` ``(B,)``: :meth:`residual` before the ``relu`` (negative inside)."""
         return self.model.penalty_residual(q, check=False, signed=True)  # type: ignore[attr-defined]
 
+    def signed_residual_and_radius(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`signed_residual` and the model's certified inside radius ``(B,)`` (radians;
+        :meth:`limits.model.JointLimitModel.inside_radius_rad`) in one pass."""
+        return self.model.penalty_residual(  # type: ignore[attr-defined,no-any-return]
+            q, check=False, signed=True, return_inside_radius=True
+        )
+
     def __call__(self, q: torch.Tensor) -> torch.Tensor:
         return self.model.penalty(q, check=False)  # type: ignore[attr-defined]
 
@@ -247,6 +258,9 @@ class ObjectiveTerms:
         shoulder_prior: ``shoulder_weight · model.penalty(q)`` (0 when off).
         elbow_prior: ``elbow_weight · elbow-range penalty`` (0 when off).
         pose: the posed arm, batch ``(B,)``.
+        shoulder_inside_rad: ``(B,)`` the model's certified inside radius around each shoulder
+            orientation (radians; the prior is exactly 0 within it), or ``None`` where the
+            prior was not evaluated (off, or skipped as certified).
     """
 
     total: torch.Tensor
@@ -255,8 +269,10 @@ class ObjectiveTerms:
     shoulder_prior: torch.Tensor
     elbow_prior: torch.Tensor
     pose: ArmPose
+    shoulder_inside_rad: torch.Tensor | None = None
 
     def __getitem__(self, index: object) -> ObjectiveTerms:
+        rad = self.shoulder_inside_rad
         return ObjectiveTerms(
             self.total[index],
             self.data[index],
@@ -264,6 +280,7 @@ class ObjectiveTerms:
             self.shoulder_prior[index],
             self.elbow_prior[index],
             self.pose[index],  # type: ignore[index]
+            None if rad is None else rad[index],  # type: ignore[index]
         )
 
 
@@ -413,11 +430,15 @@ class ArmObjective:
         shoulder_q: torch.Tensor,
         elbow_rad: torch.Tensor,
         association: tuple[torch.Tensor, torch.Tensor] | None = None,
+        *,
+        prior: bool = True,
     ) -> dict[str, torch.Tensor]:
         """The residuals ``(B, n)`` of every term: ``data`` (signed distances, mm), ``m2d`` (sample →
         associated point distances, mm), ``shoulder`` and ``elbow`` (square roots of the weighted
         penalties); absent terms are ``(B, 0)``. With the shoulder prior on, ``shoulder_signed``
-        ``(B, 1)`` is its residual before the ``relu`` (negative inside the valid set)."""
+        ``(B, 1)`` is its residual before the ``relu`` (negative inside the valid set) and
+        ``shoulder_inside_rad`` ``(B,)`` the model's certified inside radius. ``prior=False``
+        leaves the shoulder prior out (``shoulder`` empty): for poses known to lie inside."""
         q = shoulder_q / torch.linalg.vector_norm(shoulder_q, dim=-1, keepdim=True)
         pose = self.pose(q, elbow_rad)
         B = q.shape[0]
@@ -430,10 +451,12 @@ class ArmObjective:
             s, _ = self.surface_samples(pose)
             diff = s - self.points[idx]
             out["m2d"] = torch.sqrt((diff * diff).sum(-1) + 1e-12)
-        if self.shoulder_prior is not None:
-            u = math.sqrt(self.cfg.shoulder_weight) * self.shoulder_prior.signed_residual(q)
+        if self.shoulder_prior is not None and prior:
+            u, rad = self.shoulder_prior.signed_residual_and_radius(q)
+            u = math.sqrt(self.cfg.shoulder_weight) * u
             out["shoulder"] = torch.relu(u)[:, None]
             out["shoulder_signed"] = u[:, None]  # before the relu: where the penalty starts
+            out["shoulder_inside_rad"] = rad
         if self.use_elbow:
             lo, hi = self._elbow_range
             r = torch.relu(lo - elbow_rad) + torch.relu(elbow_rad - hi)
@@ -458,22 +481,28 @@ class ArmObjective:
         sh = (res["shoulder"] ** 2).sum(-1)
         el = (res["elbow"] ** 2).sum(-1)
         total = data + cfg.model_to_data_weight * m2d + sh + el
-        return ObjectiveTerms(total, data, m2d, sh, el, pose)
+        return ObjectiveTerms(total, data, m2d, sh, el, pose, res.get("shoulder_inside_rad"))
 
-    def __call__(self, shoulder_q: torch.Tensor, elbow_rad: torch.Tensor) -> ObjectiveTerms:
-        return self.forward(shoulder_q, elbow_rad)
+    def __call__(
+        self, shoulder_q: torch.Tensor, elbow_rad: torch.Tensor, *, prior: bool = True
+    ) -> ObjectiveTerms:
+        return self.forward(shoulder_q, elbow_rad, prior=prior)
 
-    def forward(self, shoulder_q: torch.Tensor, elbow_rad: torch.Tensor) -> ObjectiveTerms:
+    def forward(
+        self, shoulder_q: torch.Tensor, elbow_rad: torch.Tensor, *, prior: bool = True
+    ) -> ObjectiveTerms:
         """Objective terms of hypotheses ``shoulder_q (B, 4)`` (w, x, y, z), ``elbow_rad (B,)``.
 
         The model → data term uses each surface sample's nearest cloud point at this pose.
+        ``prior=False`` leaves the shoulder prior out (its term 0): only for poses certified
+        inside the valid set (see :func:`fit_arm`), where that is its exact value.
         """
         q = torch.as_tensor(shoulder_q, dtype=torch.float64).reshape(-1, 4)
         b = torch.as_tensor(elbow_rad, dtype=torch.float64).reshape(-1).expand(q.shape[0])
         q = q / torch.linalg.vector_norm(q, dim=-1, keepdim=True)
         pose = self.pose(q, b)
         assoc = self.associate(pose) if self.use_m2d else None
-        res = self.residuals(q, b, assoc)
+        res = self.residuals(q, b, assoc, prior=prior)
         return self._terms(res, None if assoc is None else assoc[1], pose)
 
     # ---- Gauss–Newton pieces ---------------------------------------------------------------
@@ -485,16 +514,17 @@ class ArmObjective:
         lin = self.linearise(q0, b0)
         return lin.grad, lin.hessian, lin.terms
 
-    def linearise(self, q0: torch.Tensor, b0: torch.Tensor) -> Linearisation:
+    def linearise(self, q0: torch.Tensor, b0: torch.Tensor, *, prior: bool = True) -> Linearisation:
         """The objective linearised at ``(q0, b0)``: a :class:`Linearisation`.
 
         Parameters are ``θ = (δ, β)``, ``q = q0 ⊗ (1, δ/2)`` normalised (a retraction; ``δ`` in
         radians in the upper-arm frame). Robust terms enter by iteratively reweighted least
         squares, so the gradient is that of the objective and the Hessian the Gauss–Newton one.
         The residuals' Jacobians are forward differences (step 1e-6 in float64), evaluated with the
-        base point as one batched call of :meth:`residuals`. With the shoulder prior on, the rest
-        of the objective and the prior's signed residual and its Jacobian come apart too (the same
-        evaluations), for the piecewise step of :func:`fit_arm`.
+        base point as one batched call of :meth:`residuals`. The shoulder prior enters apart, by
+        its signed residual and that residual's Jacobian (:meth:`add_shoulder_prior`), for the
+        piecewise step of :func:`fit_arm`; ``prior=False`` leaves it out (``grad`` and
+        ``hessian`` are then those of the rest, exact where the poses are certified inside).
         """
         cfg = self.cfg
         pose0 = self.pose(q0, b0)
@@ -504,50 +534,72 @@ class ArmObjective:
         # Jacobians by forward differences, all five parameter sets of an element in one batch
         # (forward-mode AD would work too, but is many times slower on the CPU for these ops).
         h = _FD_STEP
-        theta = q0.new_zeros(B, 5, 4)
-        theta[:, 1:, :] = h * torch.eye(4, dtype=q0.dtype)
-        q_all = _retract(q0[:, None].expand(B, 5, 4), theta[..., :3]).reshape(B * 5, 4)
-        b_all = (b0[:, None] + theta[..., 3]).reshape(B * 5)
+        q_all = self._fd_quaternions(q0)
+        b_all = b0.repeat_interleave(5)
+        b_all[4::5] += h
         assoc5 = None
         if assoc is not None:
             assoc5 = tuple(a.repeat_interleave(5, dim=0) for a in assoc)
-        res5 = self.residuals(q_all, b_all, assoc5)  # type: ignore[arg-type]
-        keys = ("data", "m2d", "shoulder", "elbow")
+        res5 = self.residuals(q_all, b_all, assoc5, prior=False)  # type: ignore[arg-type]
+        keys = ("data", "m2d", "elbow")
         sizes = [res5[k].shape[-1] for k in keys]
         r5 = torch.cat([res5[k] for k in keys], -1).reshape(B, 5, -1)
         r0 = r5[:, 0]
         J = (r5[:, 1:] - r5[:, :1]) / h  # (B, 4, K): the residuals' Jacobian, transposed
-        vals = torch.split(r0, sizes, dim=-1)
-        res = dict(zip(keys, vals, strict=True))
+        res = dict(zip(keys, torch.split(r0, sizes, dim=-1), strict=True))
+        res["shoulder"] = r0.new_zeros(B, 0)
         terms = self._terms(res, None if assoc is None else assoc[1], pose0)
         # per-residual coefficients c·ω with  cost = Σ c ρ(r),  ∇cost = Σ 2 c ω r J,  H ≈ Σ 2 c ω J Jᵀ
         n = max(self.n_points, 1)
-        coef = [_irls_weight(vals[0], cfg.robust, cfg.robust_scale_mm) / n]
+        coef = [_irls_weight(res["data"], cfg.robust, cfg.robust_scale_mm) / n]
         if sizes[1]:
             vis = assoc[1]  # type: ignore[index]
             w = cfg.model_to_data_weight * vis / vis.sum(-1, keepdim=True).clamp_min(1.0)
-            coef.append(w * _irls_weight(vals[1], cfg.robust, cfg.robust_scale_mm))
-        if sizes[2] + sizes[3]:
-            coef.append(r0.new_ones(B, sizes[2] + sizes[3]))
+            coef.append(w * _irls_weight(res["m2d"], cfg.robust, cfg.robust_scale_mm))
+        if sizes[2]:
+            coef.append(r0.new_ones(B, sizes[2]))
         cw = 2.0 * torch.cat(coef, -1)  # (B, K)
         grad = (J @ (cw * r0)[..., None])[..., 0]
         H = (J * cw[:, None, :]) @ J.transpose(-1, -2)
-        if not sizes[2]:
-            return Linearisation(grad, H, grad, H, None, None, terms)
-        # the shoulder prior apart: the rest of the objective, and the signed residual's Jacobian
-        col = sizes[0] + sizes[1]
-        cw_rest = cw.clone()
-        cw_rest[:, col] = 0.0
-        u5 = res5["shoulder_signed"].reshape(B, 5)
-        return Linearisation(
-            grad,
-            H,
-            (J @ (cw_rest * r0)[..., None])[..., 0],
-            (J * cw_rest[:, None, :]) @ J.transpose(-1, -2),
-            u5[:, 0],
-            (u5[:, 1:] - u5[:, :1]) / h,
-            terms,
+        lin = Linearisation(grad, H, grad, H, None, None, terms)
+        if prior and self.shoulder_prior is not None:
+            lin = self.add_shoulder_prior(lin, q0, q_all)
+        return lin
+
+    def _fd_quaternions(self, q0: torch.Tensor) -> torch.Tensor:
+        """``(5B, 4)``: per element the base point and the three rotation steps of the forward
+        differences (``θ = h e_j``), then the base point again (the elbow step ``β + h``)."""
+        B = q0.shape[0]
+        theta = q0.new_zeros(B, 5, 3)
+        theta[:, 1:4, :] = _FD_STEP * torch.eye(3, dtype=q0.dtype)
+        return _retract(q0[:, None].expand(B, 5, 4), theta).reshape(B * 5, 4)
+
+    def add_shoulder_prior(
+        self, lin: Linearisation, q0: torch.Tensor, q_all: torch.Tensor | None = None
+    ) -> Linearisation:
+        """``lin`` (a :meth:`linearise` without the prior) with the shoulder prior linearised at
+        ``q0 (B, 4)``: its signed residual ``u``, ``J = ∂u/∂θ`` (forward differences; no elbow
+        dependence), the certified inside radius, and ``grad``, ``hessian`` and ``terms`` of the
+        whole objective (``relu(u)²`` adds ``2·relu(u)·J`` and, outside, ``2·J Jᵀ``)."""
+        if self.shoulder_prior is None:
+            return lin
+        B = q0.shape[0]
+        if q_all is None:
+            q_all = self._fd_quaternions(q0)
+        q4 = q_all.reshape(B, 5, 4)[:, :4].reshape(B * 4, 4)
+        u4, rad4 = self.shoulder_prior.signed_residual_and_radius(q4)
+        u4 = (math.sqrt(self.cfg.shoulder_weight) * u4).reshape(B, 4)
+        u0 = u4[:, 0]
+        Jp = torch.cat(((u4[:, 1:] - u4[:, :1]) / _FD_STEP, u4.new_zeros(B, 1)), -1)
+        r_sh = torch.relu(u0)[:, None]
+        sh = r_sh[:, 0] ** 2
+        t = lin.terms
+        terms = replace(
+            t, total=t.total + sh, shoulder_prior=sh, shoulder_inside_rad=rad4.reshape(B, 4)[:, 0]
         )
+        grad = lin.grad_rest + 2.0 * r_sh * Jp
+        H = lin.hessian_rest + (2.0 * (r_sh > 0).to(Jp.dtype) * Jp)[:, :, None] * Jp[:, None, :]
+        return Linearisation(grad, H, lin.grad_rest, lin.hessian_rest, u0, Jp, terms)
 
 
 _FD_STEP = 1e-6
@@ -594,6 +646,10 @@ class FitResult:
         iterations: ``(B,)`` int64 Levenberg–Marquardt iterations (Jacobians) per element.
         history: ``(iterations + 1, B)`` objective after each iteration (first row: the start).
         time_s: wall time of the fit, seconds.
+        prior_evaluations: batched evaluations of the shoulder prior (linearisations and trial
+            steps) that were computed...
+        prior_skips: ...and those skipped because every element stayed within its certified
+            inside radius (see :func:`fit_arm`).
     """
 
     shoulder_q: torch.Tensor
@@ -605,6 +661,8 @@ class FitResult:
     iterations: torch.Tensor
     history: torch.Tensor
     time_s: float
+    prior_evaluations: int = 0
+    prior_skips: int = 0
 
     def __getitem__(self, index: int) -> FitResult:
         """Element ``index`` of the batch, kept as a batch of one."""
@@ -619,6 +677,8 @@ class FitResult:
             self.iterations[sl],
             self.history[:, sl],
             self.time_s,
+            self.prior_evaluations,
+            self.prior_skips,
         )
 
 
@@ -646,6 +706,14 @@ def fit_arm(
     damping. Where the step stays inside, or the pose is outside and stays outside, it is the
     plain Levenberg–Marquardt step.
 
+    Where the prior is certainly 0 it is not evaluated at all: each evaluation also returns the
+    model's certified inside radius (:meth:`limits.model.JointLimitModel.inside_radius_rad`), an
+    element keeps that budget less the rotations it has taken since (a step ``δ`` turns the
+    shoulder by at most ``|δ|``), and while every element's step stays within its budget the
+    iteration needs neither the prior's linearisation nor its value at the trial poses — both
+    exactly 0, so the iterates are those of the full evaluation up to the piecewise model's cut,
+    which cannot bind inside the certified ball.
+
     Args:
         objective: the frame's :class:`ArmObjective`.
         init_q: ``(B, 4)`` starting shoulder quaternions (w, x, y, z).
@@ -667,65 +735,107 @@ def fit_arm(
     active = torch.ones(B, dtype=torch.bool)
     done = torch.zeros(B, dtype=torch.bool)
     iters = torch.zeros(B, dtype=torch.int64)
-    cur = objective(q, b).total.detach()
+    start = objective(q, b)
+    cur = start.total.detach()
     last = cur.clone()
     history = [cur.clone()]
+    use_prior = objective.shoulder_prior is not None
+    # per element: the certified inside radius where the prior was last evaluated, less the
+    # rotation since (radians; 0: the prior must be evaluated)
+    budget = (
+        start.shoulder_inside_rad.clone()
+        if use_prior and start.shoulder_inside_rad is not None
+        else torch.zeros(B, dtype=torch.float64)
+    )
+    prior_evals = prior_skips = 0
     eye = torch.eye(4, dtype=torch.float64)
+
+    def step_system(
+        lin: Linearisation, bi: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """``(g, H_step, diag, J_prior)`` of the step (the prior apart when it is linearised)."""
+        H = lin.hessian
+        if lin.prior_signed is not None:
+            g, Jp, H_step = lin.grad_rest, lin.prior_jacobian, lin.hessian_rest
+        else:
+            g, Jp, H_step = lin.grad, None, H
+        if objective.use_elbow:  # active set: a flexion at its bound, pushed outwards, stays
+            lo_b, hi_b = objective._elbow_range
+            fixed = ((bi <= lo_b + 1e-9) & (lin.grad[:, 3] > 0)) | (
+                (bi >= hi_b - 1e-9) & (lin.grad[:, 3] < 0)
+            )
+            if bool(fixed.any()):  # (copies: the linearisation's tensors stay as they were)
+                H, H_step, g = H.clone(), H_step.clone(), g.clone()
+                for M in (H, H_step):
+                    M[fixed, 3, :] = 0.0
+                    M[fixed, :, 3] = 0.0
+                    M[fixed, 3, 3] = 1.0
+                g[fixed, 3] = 0.0
+                if Jp is not None:
+                    Jp = Jp.clone()
+                    Jp[fixed, 3] = 0.0
+        diag = torch.diagonal(H, dim1=-2, dim2=-1)
+        # Marquardt scaling with a floor: an unobservable direction (the twist of a straight
+        # arm) gets damped like a weakly observed one instead of taking noise-sized jumps
+        diag = torch.maximum(diag, cfg.lm_min_diag * diag.amax(-1, keepdim=True)).clamp_min(1e-12)
+        return g, H_step, diag, Jp
+
+    def solve_step(
+        lin: Linearisation,
+        g: torch.Tensor,
+        H_step: torch.Tensor,
+        diag: torch.Tensor,
+        Jp: torch.Tensor | None,
+        lam_i: torch.Tensor,
+    ) -> torch.Tensor:
+        A = H_step + (lam_i[:, None, None] * (diag[:, :, None] * eye + 1e-9 * eye))
+        if Jp is not None:
+            step = _piecewise_step(A, g, Jp, lin.prior_signed)  # type: ignore[arg-type]
+        else:
+            step = -torch.linalg.solve(A, g[..., None])[..., 0]
+        return torch.where(torch.isfinite(step), step, torch.zeros_like(step))
+
     with torch.no_grad():
         for it in range(cfg.max_iter if max_iter is None else max_iter):
             if not bool(active.any()):
                 break
             idx = torch.nonzero(active).flatten()
-            lin = objective.linearise(q[idx], b[idx])
-            g, H = lin.grad, lin.hessian
-            # the shoulder prior enters the step through its piecewise model (see below)
-            piecewise = lin.prior_signed is not None
-            if piecewise:
-                g, Jp, u0 = lin.grad_rest.clone(), lin.prior_jacobian.clone(), lin.prior_signed
-                H_step = lin.hessian_rest.clone()
-            else:
-                H_step = H.clone()
+            qi, bi = q[idx], b[idx]
+            certified = use_prior and bool((budget[idx] > 0).all())
+            lin = objective.linearise(qi, bi, prior=use_prior and not certified)
             iters[idx] += 1
-            if objective.use_elbow:  # active set: a flexion at its bound, pushed outwards, stays
-                lo_b, hi_b = objective._elbow_range
-                bi = b[idx]
-                fixed = ((bi <= lo_b + 1e-9) & (lin.grad[:, 3] > 0)) | (
-                    (bi >= hi_b - 1e-9) & (lin.grad[:, 3] < 0)
-                )
-                if bool(fixed.any()):
-                    H = H.clone()
-                    H[fixed, 3, :] = 0.0
-                    H[fixed, :, 3] = 0.0
-                    H[fixed, 3, 3] = 1.0
-                    H_step[fixed, 3, :] = 0.0
-                    H_step[fixed, :, 3] = 0.0
-                    H_step[fixed, 3, 3] = 1.0
-                    g = g.clone()
-                    g[fixed, 3] = 0.0
-                    if piecewise:
-                        Jp[fixed, 3] = 0.0
-            diag = torch.diagonal(H, dim1=-2, dim2=-1)
-            # Marquardt scaling with a floor: an unobservable direction (the twist of a straight
-            # arm) gets damped like a weakly observed one instead of taking noise-sized jumps
-            diag = torch.maximum(diag, cfg.lm_min_diag * diag.amax(-1, keepdim=True)).clamp_min(
-                1e-12
-            )
+            g, H_step, diag, Jp = step_system(lin, bi)
+            first = solve_step(lin, g, H_step, diag, Jp, lam[idx])
+            if certified and not bool(
+                (torch.linalg.vector_norm(first[:, :3], dim=-1) <= budget[idx]).all()
+            ):
+                # the free step leaves some element's certified ball: the prior after all
+                certified = False
+                lin = objective.add_shoulder_prior(lin, qi)
+                g, H_step, diag, Jp = step_system(lin, bi)
+                first = solve_step(lin, g, H_step, diag, Jp, lam[idx])
+            if use_prior:
+                if certified:
+                    prior_skips += 1
+                else:
+                    prior_evals += 1
+                    budget[idx] = lin.terms.shoulder_inside_rad  # type: ignore[assignment]
             # up to a few damping increases per iteration, for the elements that keep failing
             pending = torch.ones(idx.shape[0], dtype=torch.bool)
-            for _ in range(6):
+            for attempt in range(6):
                 if not bool(pending.any()):
                     break
-                A = H_step + (lam[idx][:, None, None] * (diag[:, :, None] * eye + 1e-9 * eye))
-                if piecewise:
-                    step = _piecewise_step(A, g, Jp, u0)
-                else:
-                    step = -torch.linalg.solve(A, g[..., None])[..., 0]
-                step = torch.where(torch.isfinite(step), step, torch.zeros_like(step))
-                q_try = _retract(q[idx], step[:, :3])
-                b_try = b[idx] + step[:, 3]
+                step = first if attempt == 0 else solve_step(lin, g, H_step, diag, Jp, lam[idx])
+                turn = torch.linalg.vector_norm(step[:, :3], dim=-1)  # >= the rotation, radians
+                q_try = _retract(qi, step[:, :3])
+                b_try = bi + step[:, 3]
                 if objective.use_elbow:  # projected step: the elbow range is a box
                     b_try = b_try.clamp(*objective._elbow_range)
-                c_try = objective(q_try, b_try).total.detach()
+                skip = certified and bool((turn <= budget[idx]).all())
+                trial = objective(q_try, b_try, prior=not skip)
+                if use_prior:
+                    prior_skips, prior_evals = prior_skips + skip, prior_evals + (not skip)
+                c_try = trial.total.detach()
                 last[idx] = torch.where(pending, c_try, last[idx])
                 ok = pending & torch.isfinite(c_try) & (c_try < cur[idx])
                 small = step.abs().amax(-1) < cfg.tolerance_step_rad
@@ -736,6 +846,9 @@ def fit_arm(
                     b[acc] = b_try[ok]
                     cur[acc] = c_try[ok]
                     lam[acc] = (lam[acc] / 3.0).clamp_min(1e-9)
+                    if use_prior:
+                        rad = trial.shoulder_inside_rad
+                        budget[acc] = (budget[acc] - turn[ok]) if rad is None else rad[ok]
                     stop = (gain < cfg.tolerance_cost) | small[ok]
                     done[acc[stop]] = True
                 rej = pending & ~ok
@@ -747,7 +860,7 @@ def fit_arm(
             history.append(cur.clone())
             if callback is not None:
                 callback(it + 1, cur.clone())
-        terms = objective(q, b)
+        terms = objective(q, b, prior=not (use_prior and bool((budget > 0).all())))
     status = []
     for i in range(B):
         if not math.isfinite(float(cur[i])) or float(terms.data[i]) > cfg.diverged_data_cost:
@@ -766,6 +879,8 @@ def fit_arm(
         iterations=iters,
         history=torch.stack(history),
         time_s=time.perf_counter() - t0,
+        prior_evaluations=prior_evals,
+        prior_skips=prior_skips,
     )
 
 
@@ -812,4 +927,6 @@ def search_initial_pose(objective: ArmObjective) -> FitResult:
         iterations=res.iterations[order],
         history=res.history[:, order],
         time_s=res.time_s,
+        prior_evaluations=res.prior_evaluations,
+        prior_skips=res.prior_skips,
     )

@@ -316,15 +316,33 @@ def _fit_warm(obj: ArmObjective, q: torch.Tensor, b: torch.Tensor, cfg: FitConfi
     each of ``cfg.straight_twists_deg``; the lowest objective wins, but the warm start keeps the
     frame unless another start beats it by more than ``cfg.tie_tolerance`` (relative): between
     equally good answers — a pose and its half-turned twin — the tracker stays on its branch.
+    With the shoulder prior on, a twisted start outside the learned range is turned back to the
+    first of ``cfg.straight_twist_fractions`` of its twist that lies inside, or dropped: an
+    impossible start only spends iterations crawling back to the boundary (on the inverted arm
+    such starts took up to 10 iterations to end where the warm start did).
     """
     from limits.rotations import axis_angle_to_quaternion, quaternion_multiply
 
     starts_q, starts_b = [q], [b]
     if abs(math.degrees(float(b))) < cfg.straight_below_deg and cfg.straight_twists_deg:
-        for t in cfg.straight_twists_deg:
-            rx = axis_angle_to_quaternion(torch.tensor([math.radians(t), 0.0, 0.0], dtype=q.dtype))
-            starts_q.append(quaternion_multiply(q, rx))
-            starts_b.append(b)
+        twists = torch.tensor(cfg.straight_twists_deg, dtype=q.dtype)
+        prior = obj.shoulder_prior
+        fractions = cfg.straight_twist_fractions if prior is not None else (1.0,)
+        # (T, F): each twist at each fraction, in the listed order
+        angles = twists[:, None] * torch.tensor(fractions or (1.0,), dtype=q.dtype)
+        rx = torch.zeros(*angles.shape, 3, dtype=q.dtype)
+        rx[..., 0] = torch.deg2rad(angles)
+        cand = quaternion_multiply(q.expand(*angles.shape, 4), axis_angle_to_quaternion(rx))
+        if prior is None:
+            starts_q.extend(cand[:, 0])
+        else:
+            # impossible poses are not tried: each twist turned back to the first listed
+            # fraction inside the learned range, or dropped when none is
+            inside = prior.signed_residual(cand.reshape(-1, 4)).reshape(angles.shape) < 0
+            first = torch.argmax(inside.to(torch.int8), dim=-1)
+            for i in torch.nonzero(inside.any(-1)).flatten().tolist():
+                starts_q.append(cand[i, int(first[i])])
+        starts_b.extend([b] * (len(starts_q) - 1))
     res = fit_arm(obj, torch.stack(starts_q), torch.stack(starts_b))
     if len(starts_q) == 1:
         return res

@@ -302,3 +302,39 @@ def test_config_unknown_key_and_shipped_configs() -> None:
         if path.name.endswith("_scene.yaml"):
             continue
         load_config(TrackConfig, path)
+
+
+def test_certified_skips_leave_the_fit_unchanged(
+    body: ArmBody, model, monkeypatch: pytest.MonkeyPatch
+) -> None:  # type: ignore[no-untyped-def]
+    """Skipping the prior inside its certified radius changes nothing but the work done."""
+    q = _pose_q(70, 45, -20)
+    assert float(model.inside_radius_rad(q)) > 0.05, "the test pose should lie well inside"
+    T = torch.tensor(T_SCENE)
+    pts_np = synthetic_arm_cloud(q.numpy(), 60.0, body, T_SCENE, viewpoints_mm=VIEWPOINTS, seed=1)
+    cfg = load_config(FitConfig, {"prior": "both"})
+    obj = ArmObjective(select_arm_points(pts_np, body, T, cfg, seed=0), body, T, cfg, model)
+    # a start a few degrees off and one far outside (the batch with it cannot skip)
+    near = quaternion_multiply(
+        q, axis_angle_to_quaternion(torch.tensor([0.05, 0.03, -0.02]).double())
+    )
+    b0 = torch.tensor([math.radians(55.0)], dtype=torch.float64)
+    fast = fit_arm(obj, near[None], b0)
+    assert fast.prior_skips > 0 and fast.prior_evaluations == 0, "deep inside: all skipped"
+    both = fit_arm(obj, torch.stack([near, _half_turn(near)]), b0.expand(2))
+    assert both.prior_evaluations > 0
+    # the same fits with the certificate switched off (radius 0: the prior always evaluated)
+    real = ShoulderPrior.signed_residual_and_radius
+
+    def no_radius(self, q):  # type: ignore[no-untyped-def]
+        u, rad = real(self, q)
+        return u, torch.zeros_like(rad)
+
+    monkeypatch.setattr(ShoulderPrior, "signed_residual_and_radius", no_radius)
+    slow = fit_arm(obj, near[None], b0)
+    assert slow.prior_skips == 0 and slow.prior_evaluations > 0
+    assert int(slow.iterations[0]) == int(fast.iterations[0])
+    assert torch.allclose(fast.shoulder_q, slow.shoulder_q, atol=1e-9)
+    assert torch.allclose(fast.elbow_rad, slow.elbow_rad, atol=1e-9)
+    assert torch.allclose(fast.best_cost, slow.best_cost, rtol=1e-9)
+    assert float(fast.terms.shoulder_prior[0]) == 0.0

@@ -325,3 +325,42 @@ def test_shoulder_clamp_projects_a_fit_that_ends_outside(model) -> None:  # type
     assert all(p.limit_field >= 1.0 for p in clamped)  # projected inside after every frame
     est = np.array([p.shoulder_quaternion_wxyz for p in clamped])
     assert bool(model.contains(torch.as_tensor(est)).all())
+
+
+def test_twisted_starts_outside_the_limits_are_turned_back(model, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """Near a straight elbow the extra twist starts are tried, but never outside the range."""
+    import tracker.track as track_mod
+    from tracker.fit import ArmObjective
+
+    q, flex = straight_twist_sequence()
+    body = ArmBody()
+    i = int(np.argmin(flex))  # the straight phase
+    seen: dict[str, torch.Tensor] = {}
+    real = track_mod.fit_arm
+
+    def spy(obj, q0, b0, **kw):  # type: ignore[no-untyped-def]
+        seen[obj.cfg.prior] = q0.clone()
+        return real(obj, q0, b0, **kw)
+
+    monkeypatch.setattr(track_mod, "fit_arm", spy)
+    pts = torch.as_tensor(synthetic_arm_cloud(q[i], flex[i], body, T_SCENE, seed=0))
+    qt = torch.as_tensor(q[i], dtype=torch.float64)
+    bt = torch.tensor(math.radians(float(flex[i])), dtype=torch.float64)
+    for prior in ("none", "both"):
+        cfg = FitConfig(prior=prior)
+        obj = ArmObjective(pts, body, torch.as_tensor(T_SCENE), cfg, model)
+        track_mod._fit_warm(obj, qt, bt, cfg)
+    free, lim = seen["none"], seen["both"]
+
+    def turn(s: torch.Tensor) -> float:  # twist of a start relative to the warm start, degrees
+        return float((twist_deg(s) - twist_deg(qt) + 180.0) % 360.0 - 180.0)
+
+    assert free.shape[0] == 3  # the warm start and both full twists
+    assert sorted(round(turn(s)) for s in free[1:]) == [-90, 90]
+    assert bool(model.contains(lim).all()), "every start with the prior is inside the range"
+    assert not bool(model.contains(free[1:]).all()), "a full twist should leave the range here"
+    assert lim.shape[0] < 3 or not torch.allclose(lim, free)
+    fractions = FitConfig().straight_twist_fractions
+    for s in lim[1:]:
+        t = abs(turn(s))
+        assert any(abs(t - 90.0 * f) < 0.5 for f in fractions), t
