@@ -17,10 +17,11 @@ Two methods, both on chart points (see :mod:`limits.chart`), both deterministic 
     voxelised in the chart, gaps are closed morphologically (dilate, fill what the outside cannot
     reach, erode), and the closed set labels the voxel centres inside or outside. Primitives are
     seeded by a greedy sphere packing of the closed set (distance transform), then centres and
-    radii are fitted by a logistic loss on the level ``g = log f − log iso`` (inside vertices and
-    samples positive, outside vertices negative) plus the paper's α and β terms; rounds add
-    primitives where inside vertices are still missed, and a held-out part of the samples and
-    vertices picks the round to keep (validation stopping).
+    radii are fitted by a logistic loss on the level ``g = log f − log iso`` (inside vertices
+    positive, outside vertices negative, samples above a small negative margin — the outermost
+    samples are the noisiest) plus the paper's α and β terms; rounds add primitives where inside
+    vertices are still missed, and the held-out vertices' error picks the round to keep
+    (validation stopping).
 
 Both return a :class:`limits.field.BlobField` and a JSON-friendly report.
 """
@@ -93,10 +94,14 @@ class GuidedFitConfig:
     """Band vertices used in training (a random subset, reweighted, when there are more)."""
     max_far_vertices: int = 8000
     """Other (easy) vertices used in training, reweighted to stand for all of them."""
-    max_samples: int = 4000
+    max_samples: int = 3000
     """Samples used as inside points (a random subset when there are more)."""
     sample_weight: float = 0.5
     """Weight of the samples' loss relative to the vertices' loss."""
+    sample_margin: float = 0.35
+    """A sample counts as inside once its level exceeds ``−sample_margin`` (level units): the
+    outermost samples are the noisiest, and asking ``g > 0`` of them pushed the surface past the
+    data (false positives 3.5× the false negatives, mostly at high elevation)."""
     temperature: float = 6.0
     """Logistic scale on the level g (larger: a sharper inside/outside transition)."""
     alpha: float = 1e-4
@@ -109,18 +114,22 @@ class GuidedFitConfig:
     """...or when it has placed this many primitives."""
     max_primitives: int = 100
     """Refinement never grows the model past this many primitives."""
-    refine_rounds: int = 5
+    refine_rounds: int = 8
     """Rounds that add primitives where inside vertices are missed."""
     add_per_round: int = 6
     """Primitives added per refinement round."""
-    steps: int = 250
+    steps: int = 200
     """Adam steps of the first optimisation."""
-    refine_steps: int = 80
+    refine_steps: int = 45
     """Adam steps after each refinement round."""
     lr: float = 0.02
     """Adam learning rate (chart units per step)."""
     validation_fraction: float = 0.15
     """Fraction of samples and vertices held out to choose the round to keep."""
+    select_sample_weight: float = 0.0
+    """Weight of the held-out samples' miss rate in the score that picks the round to keep (next
+    to the held-out vertices' error). 0: vertices only — the miss rate rises as the surface
+    tightens toward the truth, so counting it stopped the refinement early."""
     clean_min_samples: int = 3
     """Cleaning: primitives whose sphere holds fewer samples than this are removed."""
     train_dtype: Literal["float32", "float64"] = "float32"
@@ -367,7 +376,7 @@ def fit_guided(
         gv = blob_level(vx[v_tr], c, e, k, iso)
         lv = (F.softplus(-cfg.temperature * vy[v_tr] * gv) * vw[v_tr]).sum() / vw[v_tr].sum()
         gs = blob_level(s_tr, c, e, k, iso)
-        ls = F.softplus(-cfg.temperature * gs).mean()
+        ls = F.softplus(-cfg.temperature * (gs + cfg.sample_margin)).mean()
         reg = cfg.alpha * (e * e).mean() + cfg.beta * ((c - cbar) ** 2).sum(-1).mean()
         return lv + cfg.sample_weight * ls + reg
 
@@ -390,7 +399,7 @@ def fit_guided(
     centres, log_r, loss = optimise(c0, torch.log(r0), cfg.steps)
     best = (centres, log_r)
     ev, ms = validation(centres, torch.exp(log_r))
-    best_score = ev + ms
+    best_score = ev + cfg.select_sample_weight * ms
     history: list[dict[str, float]] = [
         {
             "primitives": centres.shape[0],
@@ -431,8 +440,9 @@ def fit_guided(
                 "val_sample_miss": ms,
             }
         )
-        if ev + ms < best_score - 1e-4:
-            best_score, best = ev + ms, (centres, log_r)
+        score = ev + cfg.select_sample_weight * ms
+        if score < best_score - 1e-4:
+            best_score, best = score, (centres, log_r)
     centres, log_r = best
     # Cleaning, as in the paper: primitives that hold (almost) no sample are islands the data
     # never supported (e.g. near the chart's rim, where few vertices are labelled): drop them
@@ -458,7 +468,7 @@ def fit_guided(
                 "cleaned": n_removed,
             }
         )
-        if ev2 + ms2 <= best_score + 0.005:
+        if ev2 + cfg.select_sample_weight * ms2 <= best_score + 0.005:
             centres, log_r = c2, r2
     field = BlobField(centres.double(), torch.exp(log_r.double()), k, iso)
     report = {

@@ -160,9 +160,17 @@ def test_penalty_gradient_step_moves_toward_valid_set(
     p = model.penalty(axis_angle_to_quaternion(rv))
     (g,) = torch.autograd.grad(p.sum(), rv)
     step = 0.02 * g / torch.linalg.vector_norm(g, dim=-1, keepdim=True).clamp_min(1e-12)
+    moved = axis_angle_to_quaternion(rv.detach() - step)
+    # a small step against the penalty's gradient raises the level (first order, every probe) ...
+    lv0, lv1 = model.level(q), model.level(moved)
+    assert bool((lv1 > lv0).all()), _max_diff(lv1, lv0)
+    # ... and brings the pose nearer the boundary, where distance_deg (a Newton estimate along
+    # the gradient) is reliable; tens of degrees out the nearest boundary point can lie elsewhere
     before = model.distance_deg(q)
-    after = model.distance_deg(axis_angle_to_quaternion(rv.detach() - step))
-    assert bool((after > before).all()), _max_diff(after, before)
+    after = model.distance_deg(moved)
+    near = before > -45.0
+    assert int(near.sum()) >= 8, "too few probes near the boundary"
+    assert bool((after > before)[near].all()), _max_diff(after[near], before[near])
 
 
 # ------------------------------------------------------------------------------------- project
