@@ -26,6 +26,10 @@ import torch.autograd.forward_ad as fwAD
 __all__ = ["BlobField", "blob_level", "blob_level_and_grad"]
 
 _CHUNK = 1 << 16
+#: Floor of ``a_i − max_j a_j`` before the exponential. Below it a primitive's share of the sum is
+#: under ``e⁻⁶⁰ ≈ 1e-26`` (far below float64 rounding of a sum whose largest term is 1), and
+#: without it far primitives send ``exp`` into subnormal results, about 6× slower on x86.
+_EXP_FLOOR = -60.0
 _FAST_CHUNK = 2048  # rows per block of the fused path: a (2048, P) float64 block stays in cache
 
 
@@ -45,10 +49,13 @@ class _BlobLevel(torch.autograd.Function):
     @staticmethod
     def forward(ctx, x, centres, radii, k):  # type: ignore[override]
         a = _activations(x, centres, radii, k)
-        lse = torch.logsumexp(a, dim=-1)
+        m = a.amax(-1, keepdim=True)
+        soft = (a - m).clamp_min_(_EXP_FLOOR).exp_()
+        total = soft.sum(-1, keepdim=True)
+        lse = (m + torch.log(total))[:, 0]
         if any(ctx.needs_input_grad[:3]):
             # Keep the softmax weights for the backward pass (one chunk of (n, P) at a time).
-            ctx.save_for_backward(x, centres, radii, a, torch.exp(a - lse[:, None]))
+            ctx.save_for_backward(x, centres, radii, a, soft.div_(total))
         ctx.k = k
         return lse
 
@@ -121,7 +128,7 @@ def _fused_block(
     # a log-sum-exp by hand: torch.logsumexp's guards against infinite rows cost more ops, and
     # every activation is finite here
     m = a.amax(-1, keepdim=True)
-    ex = a.sub_(m).exp_()  # unnormalised softmax weights, max 1 per row
+    ex = a.sub_(m).clamp_min_(_EXP_FLOOR).exp_()  # unnormalised softmax weights, max 1 per row
     if not with_grad:
         return (m + torch.log(ex.sum(-1, keepdim=True)))[:, 0], None
     mom = ex @ g  # (rows, 5): Σ E s c, Σ E s, Σ E

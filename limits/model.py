@@ -51,7 +51,7 @@ from .clamp import (
     round_to,
 )
 from .config import STRICT, config_to_dict, load_config
-from .field import _FAST_CHUNK, BlobField, _needs_x_grad
+from .field import _EXP_FLOOR, _FAST_CHUNK, BlobField, _needs_x_grad
 from .fileio import atomic_write
 from .fit import GuidedFitConfig, PaperFitConfig, fit_guided, fit_paper
 from .frames import frames_from_markers
@@ -394,7 +394,7 @@ class JointLimitModel:
                 rad = 2.0 * torch.minimum(rho, w.abs())
             rad = rad.clamp_min(0.0)[:, 0]
         m = a.amax(-1, keepdim=True)
-        lse = m + torch.log(a.sub_(m).exp_().sum(-1, keepdim=True))
+        lse = m + torch.log(a.sub_(m).clamp_min_(_EXP_FLOOR).exp_().sum(-1, keepdim=True))
         return lse[:, 0], rad
 
     def _quaternion_tables(self, like: torch.Tensor) -> tuple[Any, ...]:

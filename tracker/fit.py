@@ -36,6 +36,12 @@ history. :func:`search_initial_pose` is the first-frame (and
 re-initialisation) search: a grid of shoulder orientations × twists × flexions is scored by the
 objective, the best few are refined as one batch, and the lowest objective wins.
 
+What the shoulder prior costs: little more than nothing where it is 0. Each evaluation of the
+field also returns the model's certified inside radius (every orientation that close is inside,
+:meth:`limits.model.JointLimitModel.inside_radius_rad`), and while the elements' steps stay
+within it :func:`fit_arm` neither linearises the prior nor evaluates it at the trial poses (both
+exactly 0 there). Warm-started frames deep inside the range run at the unconstrained speed.
+
 Why the inverted arm happens
 ----------------------------
 Capsules are round, so ``(R · Rx(π), −β)`` — the upper arm turned 180° about itself and the elbow
@@ -51,7 +57,9 @@ the data. The joint-limit prior breaks the tie: a half-turned shoulder lies far 
 learned range (a penalty of order 1 against a data difference of 0), and the elbow range forbids
 ``β < 0``. Without the priors (``prior="none"``) the same optimiser, data, initialisation and
 schedule are used, with only these two terms off (``benchmarks/bench_track.py`` has the
-ablations). A slightly bent elbow is enough to see the twist in clean stereo clouds: at 5° the
+ablations) — and one use of the field outside the objective: with it, the extra twist starts
+near a straight elbow that lie outside the learned range are turned back inside it
+(``FitConfig.straight_twist_fractions``), impossible poses are not tried. A slightly bent elbow is enough to see the twist in clean stereo clouds: at 5° the
 wrist is 23 mm off the upper arm's axis, and the fit tracks the twist through it with or without
 priors; the trap needs a fully straight elbow while the arm twists by more than 90°
 (``configs/track/inverted_arm_straight_scene.yaml``).
