@@ -36,8 +36,8 @@ history. :func:`search_initial_pose` is the first-frame (and
 re-initialisation) search: a grid of shoulder orientations × twists × flexions is scored by the
 objective, the best few are refined as one batch, and the lowest objective wins.
 
-What the shoulder prior costs: little more than nothing where it is 0. Each evaluation of the
-field also returns the model's certified inside radius (every orientation that close is inside,
+What the shoulder prior costs: little more than nothing where it is 0. Its linearisation also
+returns the model's certified inside radius (every orientation that close is inside,
 :meth:`limits.model.JointLimitModel.inside_radius_rad`), and while the elements' steps stay
 within it :func:`fit_arm` neither linearises the prior nor evaluates it at the trial poses (both
 exactly 0 there). Warm-started frames deep inside the range run at the unconstrained speed.
@@ -193,10 +193,13 @@ class FitConfig:
     ``straight_twists_deg`` about the upper arm (see :func:`tracker.track.track_clouds`)."""
     straight_twists_deg: tuple[float, ...] = (90.0, -90.0)
     """Extra twist hypotheses near a straight elbow, degrees (empty: none)."""
-    straight_twist_fractions: tuple[float, ...] = (1.0, 0.75, 0.5, 0.25)
+    straight_twist_fractions: tuple[float, ...] = (1.0,)
     """With the shoulder prior on, an extra twist start outside the learned range is turned back
     toward the warm start to the first of these fractions of its twist that lies inside, and
-    dropped when none does: impossible poses are not tried (without the prior: the full twist)."""
+    dropped when none does: impossible poses are not tried (without the prior: the full twist).
+    The default drops them: on the inverted arm, starts turned back to the boundary (e.g. with
+    ``(1.0, 0.75, 0.5, 0.25)``) gave the same tracks for 1–2% more fit time (they crawl along
+    the boundary)."""
     tie_tolerance: float = Field(1e-3, ge=0.0)
     """Another hypothesis replaces the warm start only when its objective is lower by more than
     this fraction (a pose and its half-turned twin are a tie: the track keeps its branch)."""
@@ -440,13 +443,15 @@ class ArmObjective:
         association: tuple[torch.Tensor, torch.Tensor] | None = None,
         *,
         prior: bool = True,
+        radius: bool = False,
     ) -> dict[str, torch.Tensor]:
         """The residuals ``(B, n)`` of every term: ``data`` (signed distances, mm), ``m2d`` (sample →
         associated point distances, mm), ``shoulder`` and ``elbow`` (square roots of the weighted
         penalties); absent terms are ``(B, 0)``. With the shoulder prior on, ``shoulder_signed``
-        ``(B, 1)`` is its residual before the ``relu`` (negative inside the valid set) and
-        ``shoulder_inside_rad`` ``(B,)`` the model's certified inside radius. ``prior=False``
-        leaves the shoulder prior out (``shoulder`` empty): for poses known to lie inside."""
+        ``(B, 1)`` is its residual before the ``relu`` (negative inside the valid set), and with
+        ``radius=True`` ``shoulder_inside_rad`` ``(B,)`` is the model's certified inside radius.
+        ``prior=False`` leaves the shoulder prior out (``shoulder`` empty): for poses known to
+        lie inside."""
         q = shoulder_q / torch.linalg.vector_norm(shoulder_q, dim=-1, keepdim=True)
         pose = self.pose(q, elbow_rad)
         B = q.shape[0]
@@ -460,11 +465,13 @@ class ArmObjective:
             diff = s - self.points[idx]
             out["m2d"] = torch.sqrt((diff * diff).sum(-1) + 1e-12)
         if self.shoulder_prior is not None and prior:
-            u, rad = self.shoulder_prior.signed_residual_and_radius(q)
+            if radius:
+                u, out["shoulder_inside_rad"] = self.shoulder_prior.signed_residual_and_radius(q)
+            else:
+                u = self.shoulder_prior.signed_residual(q)
             u = math.sqrt(self.cfg.shoulder_weight) * u
             out["shoulder"] = torch.relu(u)[:, None]
             out["shoulder_signed"] = u[:, None]  # before the relu: where the penalty starts
-            out["shoulder_inside_rad"] = rad
         if self.use_elbow:
             lo, hi = self._elbow_range
             r = torch.relu(lo - elbow_rad) + torch.relu(elbow_rad - hi)
@@ -492,25 +499,36 @@ class ArmObjective:
         return ObjectiveTerms(total, data, m2d, sh, el, pose, res.get("shoulder_inside_rad"))
 
     def __call__(
-        self, shoulder_q: torch.Tensor, elbow_rad: torch.Tensor, *, prior: bool = True
+        self,
+        shoulder_q: torch.Tensor,
+        elbow_rad: torch.Tensor,
+        *,
+        prior: bool = True,
+        radius: bool = False,
     ) -> ObjectiveTerms:
-        return self.forward(shoulder_q, elbow_rad, prior=prior)
+        return self.forward(shoulder_q, elbow_rad, prior=prior, radius=radius)
 
     def forward(
-        self, shoulder_q: torch.Tensor, elbow_rad: torch.Tensor, *, prior: bool = True
+        self,
+        shoulder_q: torch.Tensor,
+        elbow_rad: torch.Tensor,
+        *,
+        prior: bool = True,
+        radius: bool = False,
     ) -> ObjectiveTerms:
         """Objective terms of hypotheses ``shoulder_q (B, 4)`` (w, x, y, z), ``elbow_rad (B,)``.
 
         The model → data term uses each surface sample's nearest cloud point at this pose.
         ``prior=False`` leaves the shoulder prior out (its term 0): only for poses certified
         inside the valid set (see :func:`fit_arm`), where that is its exact value.
+        ``radius=True`` also returns the prior's certified inside radius (``terms.shoulder_inside_rad``).
         """
         q = torch.as_tensor(shoulder_q, dtype=torch.float64).reshape(-1, 4)
         b = torch.as_tensor(elbow_rad, dtype=torch.float64).reshape(-1).expand(q.shape[0])
         q = q / torch.linalg.vector_norm(q, dim=-1, keepdim=True)
         pose = self.pose(q, b)
         assoc = self.associate(pose) if self.use_m2d else None
-        res = self.residuals(q, b, assoc, prior=prior)
+        res = self.residuals(q, b, assoc, prior=prior, radius=radius)
         return self._terms(res, None if assoc is None else assoc[1], pose)
 
     # ---- Gauss–Newton pieces ---------------------------------------------------------------
@@ -714,13 +732,13 @@ def fit_arm(
     damping. Where the step stays inside, or the pose is outside and stays outside, it is the
     plain Levenberg–Marquardt step.
 
-    Where the prior is certainly 0 it is not evaluated at all: each evaluation also returns the
-    model's certified inside radius (:meth:`limits.model.JointLimitModel.inside_radius_rad`), an
-    element keeps that budget less the rotations it has taken since (a step ``δ`` turns the
-    shoulder by at most ``|δ|``), and while every element's step stays within its budget the
-    iteration needs neither the prior's linearisation nor its value at the trial poses — both
-    exactly 0, so the iterates are those of the full evaluation up to the piecewise model's cut,
-    which cannot bind inside the certified ball.
+    Where the prior is certainly 0 it is not evaluated at all: at the start and with each
+    linearisation of the prior the model also returns its certified inside radius
+    (:meth:`limits.model.JointLimitModel.inside_radius_rad`); an element keeps that budget less
+    the rotations it has taken since (a step ``δ`` turns the shoulder by at most ``|δ|``), and
+    while every element's step stays within its budget the iteration needs neither the prior's
+    linearisation nor its value at the trial poses — both exactly 0, so the iterates are those of
+    the full evaluation up to the piecewise model's cut, which cannot bind inside the ball.
 
     Args:
         objective: the frame's :class:`ArmObjective`.
@@ -743,7 +761,7 @@ def fit_arm(
     active = torch.ones(B, dtype=torch.bool)
     done = torch.zeros(B, dtype=torch.bool)
     iters = torch.zeros(B, dtype=torch.int64)
-    start = objective(q, b)
+    start = objective(q, b, radius=True)
     cur = start.total.detach()
     last = cur.clone()
     history = [cur.clone()]
@@ -839,7 +857,7 @@ def fit_arm(
                 b_try = bi + step[:, 3]
                 if objective.use_elbow:  # projected step: the elbow range is a box
                     b_try = b_try.clamp(*objective._elbow_range)
-                skip = certified and bool((turn <= budget[idx]).all())
+                skip = use_prior and bool((turn <= budget[idx]).all())
                 trial = objective(q_try, b_try, prior=not skip)
                 if use_prior:
                     prior_skips, prior_evals = prior_skips + skip, prior_evals + (not skip)
@@ -855,8 +873,9 @@ def fit_arm(
                     cur[acc] = c_try[ok]
                     lam[acc] = (lam[acc] / 3.0).clamp_min(1e-9)
                     if use_prior:
-                        rad = trial.shoulder_inside_rad
-                        budget[acc] = (budget[acc] - turn[ok]) if rad is None else rad[ok]
+                        # within the budget: what is left of it; else unknown until the next
+                        # linearisation (which computes the radius there)
+                        budget[acc] = (budget[acc] - turn[ok]) if skip else 0.0
                     stop = (gain < cfg.tolerance_cost) | small[ok]
                     done[acc[stop]] = True
                 rej = pending & ~ok

@@ -346,11 +346,12 @@ def test_twisted_starts_outside_the_limits_are_turned_back(model, monkeypatch) -
     pts = torch.as_tensor(synthetic_arm_cloud(q[i], flex[i], body, T_SCENE, seed=0))
     qt = torch.as_tensor(q[i], dtype=torch.float64)
     bt = torch.tensor(math.radians(float(flex[i])), dtype=torch.float64)
-    for prior in ("none", "both"):
-        cfg = FitConfig(prior=prior)
+    fractions = (1.0, 0.75, 0.5, 0.25)
+    for prior, fr in (("none", fractions), ("both", fractions), ("shoulder", (1.0,))):
+        cfg = FitConfig(prior=prior, straight_twist_fractions=fr)
         obj = ArmObjective(pts, body, torch.as_tensor(T_SCENE), cfg, model)
         track_mod._fit_warm(obj, qt, bt, cfg)
-    free, lim = seen["none"], seen["both"]
+    free, lim, dropped = seen["none"], seen["both"], seen["shoulder"]
 
     def turn(s: torch.Tensor) -> float:  # twist of a start relative to the warm start, degrees
         return float((twist_deg(s) - twist_deg(qt) + 180.0) % 360.0 - 180.0)
@@ -360,7 +361,10 @@ def test_twisted_starts_outside_the_limits_are_turned_back(model, monkeypatch) -
     assert bool(model.contains(lim).all()), "every start with the prior is inside the range"
     assert not bool(model.contains(free[1:]).all()), "a full twist should leave the range here"
     assert lim.shape[0] < 3 or not torch.allclose(lim, free)
-    fractions = FitConfig().straight_twist_fractions
     for s in lim[1:]:
         t = abs(turn(s))
         assert any(abs(t - 90.0 * f) < 0.5 for f in fractions), t
+    # with the full twist only, the starts outside are dropped and the others kept as they are
+    keep = model.contains(free[1:])
+    assert dropped.shape[0] == 1 + int(keep.sum())
+    assert torch.allclose(dropped[1:], free[1:][keep])
