@@ -396,10 +396,13 @@ def fit_guided(
         val = _adam([c, lr_], lambda: loss_fn(c, lr_), steps, cfg.lr)
         return c.detach(), lr_.detach(), val
 
+    def score(ev: float, ms: float) -> float:  # picks the round to keep
+        return ev + cfg.select_sample_weight * ms
+
     centres, log_r, loss = optimise(c0, torch.log(r0), cfg.steps)
     best = (centres, log_r)
     ev, ms = validation(centres, torch.exp(log_r))
-    best_score = ev + cfg.select_sample_weight * ms
+    best_score = score(ev, ms)
     history: list[dict[str, float]] = [
         {
             "primitives": centres.shape[0],
@@ -440,9 +443,8 @@ def fit_guided(
                 "val_sample_miss": ms,
             }
         )
-        score = ev + cfg.select_sample_weight * ms
-        if score < best_score - 1e-4:
-            best_score, best = score, (centres, log_r)
+        if score(ev, ms) < best_score - 1e-4:
+            best_score, best = score(ev, ms), (centres, log_r)
     centres, log_r = best
     # Cleaning, as in the paper: primitives that hold (almost) no sample are islands the data
     # never supported (e.g. near the chart's rim, where few vertices are labelled): drop them
@@ -468,7 +470,7 @@ def fit_guided(
                 "cleaned": n_removed,
             }
         )
-        if ev2 + cfg.select_sample_weight * ms2 <= best_score + 0.005:
+        if score(ev2, ms2) <= best_score + 0.005:
             centres, log_r = c2, r2
     field = BlobField(centres.double(), torch.exp(log_r.double()), k, iso)
     report = {

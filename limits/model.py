@@ -299,15 +299,19 @@ class JointLimitModel:
         ``(..., 4)``: nothing is validated (no host–device synchronisation).
         """
         if check:
-            t = as_float_tensor(q, "q")
-            if t.ndim >= 2 and tuple(t.shape[-2:]) == (3, 3):
-                from .rotations import matrix_to_quaternion
-
-                t = matrix_to_quaternion(check_rotation_matrix(t, "q"))
-            else:
-                t = check_unit_quaternion(t, "q")
+            t = self._checked_quaternions(q)
             return t, self._chart_like(t).to_chart(t)
         return q, self._fast_chart(q)  # type: ignore[return-value]
+
+    @staticmethod
+    def _checked_quaternions(q: object) -> torch.Tensor:
+        """Validated unit quaternions ``(..., 4)`` from quaternions or rotation matrices."""
+        t = as_float_tensor(q, "q")
+        if t.ndim >= 2 and tuple(t.shape[-2:]) == (3, 3):
+            from .rotations import matrix_to_quaternion
+
+            return matrix_to_quaternion(check_rotation_matrix(t, "q"))
+        return check_unit_quaternion(t, "q")
 
     def _fast_chart(self, q: torch.Tensor) -> torch.Tensor:
         """:meth:`Chart.to_chart` with the centre's 4×4 product matrix cached (fewer small ops).
@@ -331,19 +335,25 @@ class JointLimitModel:
         n = torch.sqrt((v * v).sum(-1, keepdim=True) + 1e-30)
         return v * (2.0 * torch.atan2(n, r[..., :1]) / n)
 
-    def _fast_level(self, q: torch.Tensor) -> torch.Tensor:
-        """The level ``(...)`` of unit quaternions ``q (..., 4)``, unchecked (``check=False``).
+    def _level_values(
+        self, q: torch.Tensor, radius: bool = False
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """The level ``(...)`` of unit quaternions ``q (..., 4)``, unchecked, and with ``radius``
+        the certified inside radius ``(...)``.
 
         Values only (no autograd) of up to ``_FAST_CHUNK`` rows take :meth:`_fused_rows` (chart
-        map and field in one pass: what an optimiser's inner loop, a handful of poses per call and
-        so bound by the number of small ops, pays); larger batches, and anything that may be
-        differentiated, take the general path.
+        map, field and radius in one pass: what an optimiser's inner loop, a handful of poses per
+        call and so bound by the number of small ops, pays); larger batches, and anything that
+        may be differentiated, take the general path.
         """
         flat = q.reshape(-1, 4)
-        if flat.shape[0] > _FAST_CHUNK or _needs_x_grad(flat):
-            x = self._fast_chart(q)
-            return self._blobs(x).level(x)
-        return self._fused_rows(flat, False)[0].reshape(q.shape[:-1])
+        if flat.shape[0] <= _FAST_CHUNK and not _needs_x_grad(flat):
+            g, rad = self._fused_rows(flat, radius)
+            shape = q.shape[:-1]
+            return g.reshape(shape), None if rad is None else rad.reshape(shape)
+        x = self._fast_chart(q)
+        rad = self.inside_radius_rad(q, check=False) if radius else None
+        return self._blobs(x).level(x), rad
 
     def _fused_rows(
         self, flat: torch.Tensor, radius: bool
@@ -402,7 +412,8 @@ class JointLimitModel:
         ``c² W₃`` ``(1, P)``, ``W₄ − log iso`` ``(P,)`` (``L``: the chart centre's left product;
         ``c = 2`` for ``rotvec``, 1 for ``vector``), the radii ``(P,)`` and ``1 − log(iso) / k``."""
         lt = self._chart_like(like)._left_matrix(like).T
-        w, _ = self._blobs(like)._tables_like(lt)
+        blobs = self._blobs(like)
+        w, _ = blobs._tables_like(lt)
         c = 2.0 if self.chart.kind == "rotvec" else 1.0
         m_all = torch.cat((lt, c * (lt[:, 1:] @ w[:3])), -1).contiguous()
         log_iso = math.log(self.blobs.iso)
@@ -410,7 +421,7 @@ class JointLimitModel:
             m_all,
             (c * c) * w[3:4].contiguous(),
             w[4] - log_iso,
-            self._blobs(like).radii,
+            blobs.radii,
             1.0 - log_iso / self.blobs.stickiness,
         )
 
@@ -425,7 +436,7 @@ class JointLimitModel:
         for :meth:`penalty`.
         """
         if check:
-            q, _ = self._chart_points(q)
+            q = self._checked_quaternions(q)
         t = q.detach().reshape(-1, 4)  # type: ignore[union-attr]
         parts = [
             self._fused_rows(t[s : s + _FAST_CHUNK], True)[1]
@@ -461,13 +472,14 @@ class JointLimitModel:
             check: validate ``q`` (see :meth:`penalty` for ``check=False``).
         """
         if not check:
-            return self._fast_level(q)  # type: ignore[arg-type]
+            return self._level_values(q)[0]  # type: ignore[arg-type]
         _, x = self._chart_points(q, check)
         return self._blobs(x).level(x)
 
-    def field(self, q: object) -> torch.Tensor:
-        """The paper's field value ``f = Σ_i f_i`` ``(...)``; valid where ``f >= iso``."""
-        return torch.exp(self.level(q)) * self.blobs.iso
+    def field(self, q: object, *, check: bool = True) -> torch.Tensor:
+        """The paper's field value ``f = Σ_i f_i`` ``(...)``; valid where ``f >= iso``.
+        ``check`` as for :meth:`penalty`."""
+        return torch.exp(self.level(q, check=check)) * self.blobs.iso
 
     def contains(self, q: object) -> torch.Tensor:
         """Whether each orientation is humanly possible (``f >= iso``): bool ``(...)``."""
@@ -520,20 +532,14 @@ class JointLimitModel:
         :meth:`inside_radius_rad` (no autograd), computed in the same pass when ``check=False``:
         a solver may skip the penalty for steps that stay within it.
         """
-        if not return_inside_radius:
-            u = self.level(q, check=check) / -self.boundary_scale
-            return u if signed else torch.relu(u)
-        if check:
-            q, _ = self._chart_points(q)
-        t: torch.Tensor = q  # type: ignore[assignment]
-        flat = t.reshape(-1, 4)
-        if flat.shape[0] <= _FAST_CHUNK and not _needs_x_grad(flat):
-            g, rad = self._fused_rows(flat, True)
-            g, rad = g.reshape(t.shape[:-1]), rad.reshape(t.shape[:-1])  # type: ignore[union-attr]
+        if return_inside_radius:
+            t = self._checked_quaternions(q) if check else q
+            g, rad = self._level_values(t, radius=True)  # type: ignore[arg-type]
         else:
-            g, rad = self.level(t, check=False), self.inside_radius_rad(t, check=False)
+            g, rad = self.level(q, check=check), None
         u = g / -self.boundary_scale
-        return (u if signed else torch.relu(u)), rad
+        u = u if signed else torch.relu(u)
+        return u if rad is None else (u, rad)
 
     def distance_deg(self, q: object, *, iterations: int = 12) -> torch.Tensor:
         """Signed angle in degrees from each orientation to the model's boundary ``(...)``.

@@ -498,16 +498,6 @@ class ArmObjective:
         total = data + cfg.model_to_data_weight * m2d + sh + el
         return ObjectiveTerms(total, data, m2d, sh, el, pose, res.get("shoulder_inside_rad"))
 
-    def __call__(
-        self,
-        shoulder_q: torch.Tensor,
-        elbow_rad: torch.Tensor,
-        *,
-        prior: bool = True,
-        radius: bool = False,
-    ) -> ObjectiveTerms:
-        return self.forward(shoulder_q, elbow_rad, prior=prior, radius=radius)
-
     def forward(
         self,
         shoulder_q: torch.Tensor,
@@ -530,6 +520,8 @@ class ArmObjective:
         assoc = self.associate(pose) if self.use_m2d else None
         res = self.residuals(q, b, assoc, prior=prior, radius=radius)
         return self._terms(res, None if assoc is None else assoc[1], pose)
+
+    __call__ = forward
 
     # ---- Gauss–Newton pieces ---------------------------------------------------------------
     def normal_equations(
@@ -770,7 +762,7 @@ def fit_arm(
     # rotation since (radians; 0: the prior must be evaluated)
     budget = (
         start.shoulder_inside_rad.clone()
-        if use_prior and start.shoulder_inside_rad is not None
+        if start.shoulder_inside_rad is not None
         else torch.zeros(B, dtype=torch.float64)
     )
     prior_evals = prior_skips = 0
@@ -852,12 +844,14 @@ def fit_arm(
                 if not bool(pending.any()):
                     break
                 step = first if attempt == 0 else solve_step(lin, g, H_step, diag, Jp, lam[idx])
-                turn = torch.linalg.vector_norm(step[:, :3], dim=-1)  # >= the rotation, radians
                 q_try = _retract(qi, step[:, :3])
                 b_try = bi + step[:, 3]
                 if objective.use_elbow:  # projected step: the elbow range is a box
                     b_try = b_try.clamp(*objective._elbow_range)
-                skip = use_prior and bool((turn <= budget[idx]).all())
+                skip = False
+                if use_prior:  # |δ| bounds the rotation, radians
+                    turn = torch.linalg.vector_norm(step[:, :3], dim=-1)
+                    skip = bool((turn <= budget[idx]).all())
                 trial = objective(q_try, b_try, prior=not skip)
                 if use_prior:
                     prior_skips, prior_evals = prior_skips + skip, prior_evals + (not skip)

@@ -155,9 +155,8 @@ def twist_deg(q: np.ndarray | torch.Tensor) -> np.ndarray:
 def _limit_field(model: object | None, q: torch.Tensor) -> float:
     if model is None:
         return math.nan
-    # a fitted unit quaternion: the unchecked level (the checked path validates and syncs)
-    level = model.level(q.to(torch.float64).reshape(1, 4), check=False)  # type: ignore[attr-defined]
-    return float(torch.exp(level[0])) * float(model.blobs.iso)  # type: ignore[attr-defined]
+    # a fitted unit quaternion: unchecked (the checked path validates and syncs)
+    return float(model.field(q.to(torch.float64), check=False))  # type: ignore[attr-defined]
 
 
 class SequenceTracker:
