@@ -79,12 +79,13 @@ def newton_to_level(
 ) -> torch.Tensor:
     """Move chart points ``x (n, 3)`` along ``∇g`` until ``g(x) = target`` (damped Newton).
 
-    Points stop as soon as they are within 1e-4 of their target level (far below the model's
-    accuracy); only the others are evaluated again.
+    Points stop as soon as their level lies in ``[target, target + 1e-4]`` (at or just above
+    the target, far below the model's accuracy: a result aimed at the boundary is then inside
+    it, not 1e-5 outside); only the others are evaluated again.
     """
     max_step = 0.25 * chart_radius
     y = x.reshape(-1, 3).clone()
-    tgt = target.reshape(-1)
+    tgt = target.reshape(-1) + 0.5e-4  # the middle of the window
     active = torch.arange(y.shape[0], device=y.device)
     for _ in range(iterations):
         if active.numel() == 0:
@@ -92,7 +93,7 @@ def newton_to_level(
         ya = y[active]
         g, grad = blobs.level_and_grad(ya)
         err = tgt[active] - g
-        moving = err.abs() >= 1e-4
+        moving = err.abs() > 0.5e-4
         gn2 = (grad * grad).sum(-1).clamp_min(1e-12)
         step = (err / gn2).unsqueeze(-1) * grad
         sn = torch.linalg.vector_norm(step, dim=-1, keepdim=True)

@@ -64,7 +64,7 @@ SCHEMA_VERSION = 1
 _MAX_SPREAD_DEG = 178.0  # samples farther than this from the chart's centre are refused
 _LOOKUP_MIN_BATCH = 50_000  # contains() builds its lookup grid at the first batch this large
 _CLAMP_DECIMALS = 6  # clamp samples are stored rounded to 1e-6 chart units (radians for rotvec)
-_CDIST_ROWS = 4096  # rows per torch.cdist block of the device k-nearest-neighbour search
+_KNN_ROWS = 4096  # query rows per block of the device k-nearest-neighbour search
 _POINTS_SLOT = "@@armtrack-clamp-sample-rows@@"  # placeholder that save() fills with rows
 ProjectMethod = Literal["samples", "gradient"]
 FORMAT = "armtrack.limits/joint-limit-model"
@@ -159,7 +159,8 @@ class JointLimitModel:
             if clamp_samples is None
             else check_clamp_samples(torch.as_tensor(clamp_samples, dtype=torch.float64))
         )
-        self._clamp_tree: Any = None  # scipy cKDTree over clamp_samples, built at first use
+        self._clamp_quats: torch.Tensor | None = None  # clamp_samples as quaternions (m, 4)
+        self._clamp_tree: Any = None  # scipy cKDTree over ±clamp quaternions, built at first use
         self._clamp_like: dict[tuple[torch.dtype, torch.device], torch.Tensor] = {}
         self.chart = Chart(chart.kind, chart.centre.to(torch.float64))
         self.side = side
@@ -561,7 +562,7 @@ class JointLimitModel:
         q: object,
         *,
         method: ProjectMethod | None = None,
-        k: int = 8,
+        k: int = 10,
         margin_deg: float | None = None,
         iterations: int = 12,
     ) -> torch.Tensor:
@@ -571,19 +572,21 @@ class JointLimitModel:
         satisfies :meth:`contains` and lies on the input's hemisphere (``dot(q_out, q_in) >= 0``),
         so ``project(−q) == −project(q)``. Two methods:
 
-        * ``"samples"``: the mean, in the model's chart, of the ``k`` stored training samples
-          (:attr:`clamp_samples`) nearest to ``q`` (Euclidean in the chart: radians for
-          ``rotvec``), mapped back to a quaternion. Where that mean is not inside the model, the
-          ``"gradient"`` method at margin 0 moves it onto the boundary. On the default synthetic
-          subject 94% of the clamped poses near the boundary are valid under the truth, moving
-          1.24× the nearest valid angle (median); a larger ``k`` lands deeper inside (k = 16:
-          98%, 1.28×). Nearest neighbours: a ``scipy`` k-d tree built at the first call and kept
-          (CPU), or ``torch.cdist`` + ``topk`` on the input's device (CUDA).
+        * ``"samples"``: the normalised mean of the ``k`` stored training samples
+          (:attr:`clamp_samples`) nearest to ``q`` in geodesic angle, each taken on ``q``'s
+          hemisphere. Where that mean is not inside the model, the ``"gradient"`` method at
+          margin 0 moves it onto the boundary. On the default synthetic subject, among the band
+          poses the model rejects, 95% of the clamped poses are valid under the truth, moving
+          1.24× the nearest valid angle (median); a larger ``k`` lands deeper inside (k = 8:
+          93%, 1.235×; k = 12: 97%, 1.25×). Neighbours in the chart's Euclidean metric did worse
+          (k = 8: 94%, 1.26×): the chart stretches angles unevenly. Nearest neighbours: a
+          ``scipy`` k-d tree over ``±`` the samples built at the first call and kept (CPU), or
+          ``|q·s|`` + ``topk`` on the input's device (CUDA).
         * ``"gradient"``: damped Newton steps along the field's gradient in the chart to the
           level that lies ``margin_deg`` (default: the model's ``project_margin_deg``) inside the
           boundary; any that still miss are bisected towards the strongest primitive's centre,
-          which is always inside. About 56% valid under the truth (the fitted boundary is off
-          by a few degrees), 1.1× the nearest angle.
+          which is always inside. About 67% valid under the truth (the fitted boundary is off
+          by a few degrees), 1.33× the nearest angle.
 
         Args:
             q: unit quaternions ``(..., 4)`` (w, x, y, z) or rotation matrices ``(..., 3, 3)``,
@@ -635,7 +638,7 @@ class JointLimitModel:
         bad = torch.nonzero(g < 0).flatten()
         if bad.numel():
             if method == "samples":
-                qb = self._project_samples(flat_x[bad], k, iterations)
+                qb = self._project_samples(flat_q[bad], flat_x[bad], k, iterations)
             else:
                 m = self.project_margin_deg if margin_deg is None else float(margin_deg)
                 qb = self._project_gradient(flat_x[bad], m, iterations)
@@ -653,12 +656,14 @@ class JointLimitModel:
         xb = bisect_inside(blobs, x, xb, target)
         return self._chart_like(x).from_chart(xb)
 
-    def _project_samples(self, x: torch.Tensor, k: int, iterations: int) -> torch.Tensor:
-        """Chart points ``(n, 3)`` outside → quaternions ``(n, 4)`` inside: the mean of the ``k``
-        nearest clamp samples, else the gradient projection (margin 0) from that mean."""
-        y = self._neighbour_mean(x, k)
+    def _project_samples(
+        self, q: torch.Tensor, x: torch.Tensor, k: int, iterations: int
+    ) -> torch.Tensor:
+        """Quaternions ``q (n, 4)`` outside (chart points ``x (n, 3)``) → quaternions ``(n, 4)``
+        inside: the mean of the ``k`` geodesically nearest clamp samples, else the gradient
+        projection (margin 0) from that mean."""
+        qy = self._neighbour_mean(q, k)
         chart, blobs = self._chart_like(x), self._blobs(x)
-        qy = chart.from_chart(y)
         # judged on the quaternion returned (chart round trip included), as contains() will
         xy = chart.to_chart(qy)
         miss = torch.nonzero(blobs.level(xy) < 0).flatten()
@@ -669,30 +674,50 @@ class JointLimitModel:
                 qy[still] = self._project_gradient(x[still], self.project_margin_deg, iterations)
         return qy
 
-    def _neighbour_mean(self, x: torch.Tensor, k: int) -> torch.Tensor:
-        """Mean ``(n, 3)`` of the ``k`` clamp samples nearest to each chart point ``x (n, 3)``."""
-        samples = self.clamp_samples
-        assert samples is not None  # checked by project()
+    def _sample_quaternions(self) -> torch.Tensor:
+        """The clamp samples as unit quaternions ``(m, 4)`` float64 (the chart's sign)."""
+        if self._clamp_quats is None:
+            assert self.clamp_samples is not None  # checked by project()
+            self._clamp_quats = self.chart.from_chart(self.clamp_samples)
+        return self._clamp_quats
+
+    def _neighbour_mean(self, q: torch.Tensor, k: int) -> torch.Tensor:
+        """Unit quaternions ``(n, 4)``: the normalised mean of the ``k`` clamp samples nearest to
+        each of ``q (n, 4)`` in geodesic angle, each sample on ``q``'s hemisphere.
+
+        Geodesic, not Euclidean in the chart: the chart stretches angles unevenly (a rotation
+        vector's length is the angle, its direction is not), and chart neighbours sit farther
+        from the truly nearest valid pose. For unit quaternions ``|q − s|² = 2 − 2 q·s``, so
+        the nearest of ``±s`` in R⁴ is the one at the smallest angle.
+        """
+        samples = self._sample_quaternions()
         k = min(k, samples.shape[0])
-        if x.device.type == "cpu":
+        if q.device.type == "cpu":
             if self._clamp_tree is None:
                 from scipy.spatial import cKDTree
 
-                self._clamp_tree = cKDTree(samples.numpy())
+                # leaves of 32: ~15% faster than the default 16 for far (uniform) queries
+                self._clamp_tree = cKDTree(torch.cat([samples, -samples]).numpy(), leafsize=32)
             _, idx = self._clamp_tree.query(
-                x.to(torch.float64).numpy(), k=k, workers=torch.get_num_threads()
+                q.to(torch.float64).numpy(), k=k, workers=torch.get_num_threads()
             )
-            idx = torch.as_tensor(idx, dtype=torch.long).reshape(x.shape[0], k)
-            return samples[idx].mean(1).to(x.dtype)
-        key = self._key(x)
-        s = self._clamp_like.get(key)
-        if s is None:
-            s = self._clamp_like[key] = samples.to(dtype=x.dtype, device=x.device)
-        means = []
-        for xb in x.split(_CDIST_ROWS):
-            idx = torch.cdist(xb, s).topk(k, dim=-1, largest=False).indices
-            means.append(s[idx].mean(1))
-        return torch.cat(means)
+            idx = torch.as_tensor(idx, dtype=torch.long).reshape(q.shape[0], k)
+            both = torch.cat([samples, -samples])
+            mean = both[idx].sum(1)
+        else:
+            key = self._key(q)
+            s = self._clamp_like.get(key)
+            if s is None:
+                s = self._clamp_like[key] = samples.to(dtype=q.dtype, device=q.device)
+            sums = []
+            for qb in q.split(_KNN_ROWS):
+                dots = qb @ s.T
+                idx = dots.abs().topk(k, dim=-1).indices
+                nb = s[idx] * torch.sign(torch.gather(dots, 1, idx)).unsqueeze(-1)
+                sums.append(nb.sum(1))
+            mean = torch.cat(sums)
+        mean = mean / torch.linalg.vector_norm(mean, dim=-1, keepdim=True)
+        return mean.to(q.dtype)
 
     # ------------------------------------------------------------------------------------- files
 

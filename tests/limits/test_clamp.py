@@ -130,6 +130,29 @@ def test_convention_double_cover(
     assert torch.equal(p, -pm), _max_diff(p, -pm)
 
 
+@pytest.mark.parametrize("k", [1, 5])
+def test_samples_neighbours_are_nearest_in_geodesic_angle(
+    model: JointLimitModel, probes: dict[str, torch.Tensor], k: int
+) -> None:
+    """Where the neighbours' mean is inside the model it is the answer: it must be the mean of
+    the k samples with the largest |q·s| (the smallest angles), not the chart's nearest."""
+    q = probes["outside"]
+    s = model.chart.from_chart(model.clamp_samples)
+    dots = q @ s.T
+    idx = dots.abs().topk(k, dim=-1).indices
+    nb = s[idx] * torch.sign(torch.gather(dots, 1, idx)).unsqueeze(-1)
+    want = nb.sum(1) / torch.linalg.vector_norm(nb.sum(1), dim=-1, keepdim=True)
+    used = model.contains(want)
+    assert int(used.sum()) >= 50, f"only {int(used.sum())} neighbour means inside the model"
+    p = model.project(q, k=k)
+    assert torch.allclose(p[used], want[used], atol=1e-9), _max_diff(p[used], want[used])
+    # the check discriminates: the chart's Euclidean neighbours are other samples for some
+    x = model.chart.to_chart(q)
+    chart_idx = torch.cdist(x, model.clamp_samples).topk(k, largest=False).indices
+    same = (chart_idx.sort(-1).values == idx.sort(-1).values).all(-1)
+    assert not bool(same[used].all())
+
+
 @pytest.mark.parametrize("shape", [(), (7,), (3, 4, 5)], ids=["scalar", "7", "3x4x5"])
 def test_batch_shapes_and_dtypes(
     model: JointLimitModel, shape: tuple[int, ...], dtype: torch.dtype
