@@ -25,6 +25,7 @@ from tracker.fit import (
     ShoulderPrior,
     _piecewise_step,
     _retract,
+    _secant_update,
     fit_arm,
     search_initial_pose,
     select_arm_points,
@@ -215,6 +216,37 @@ def test_piecewise_step_minimises_the_piecewise_model() -> None:
     free = -torch.linalg.solve(A, g[..., None])[..., 0]
     assert bool((u0 + (J * free).sum(-1))[active].gt(0).all())
     assert torch.allclose(step[~active], free[~active], rtol=1e-12, atol=1e-12)
+
+
+def test_secant_update_makes_the_prior_model_exact_along_a_rejected_step() -> None:
+    """After a trial that left the valid set farther than ``u0 + J·Δ`` promised, the updated
+    Jacobian reproduces the trial's residual along that step; other rows are left alone."""
+    gen = torch.Generator().manual_seed(3)
+    B = 64
+    J = torch.randn(B, 4, generator=gen, dtype=torch.float64)
+    J[:, 3] = 0.0  # the prior does not depend on the elbow
+    u0 = -torch.rand(B, generator=gen, dtype=torch.float64)
+    step = torch.randn(B, 4, generator=gen, dtype=torch.float64)
+    pred = u0 + (J * step).sum(-1)
+    u_try = torch.where(
+        torch.arange(B) % 4 == 0,
+        torch.zeros(B, dtype=torch.float64),  # landed inside: u_try unknown (relu)
+        pred.clamp_min(0.0) + torch.rand(B, generator=gen, dtype=torch.float64),
+    )
+    u_try[1::8] = (0.5 * pred[1::8]).clamp_min(1e-3)  # some no farther out than predicted...
+    rows = torch.arange(B) % 3 != 0  # ...and some not rejected
+    J2 = _secant_update(J, u0, step, u_try**2, rows)
+    upd = rows & (u_try > 0) & (u_try > pred)
+    assert 10 < int(upd.sum()) < B - 10
+    assert torch.allclose((u0 + (J2 * step).sum(-1))[upd], u_try[upd], rtol=0, atol=1e-12)
+    assert torch.equal(J2[~upd], J[~upd])
+    assert bool((J2[:, 3] == 0).all())
+    # rank one along the step's rotation: J's part across it is kept
+    d = step[:, :3]
+    across = (J2 - J)[:, :3] - ((J2 - J)[:, :3] * d).sum(-1, keepdim=True) * d / (d * d).sum(
+        -1, keepdim=True
+    )
+    assert float(across.abs().max()) < 1e-12
 
 
 def test_penalty_gradient_moves_half_turned_shoulder_back(model) -> None:  # type: ignore[no-untyped-def]
