@@ -1,8 +1,9 @@
 """Tracker throughput and accuracy: with vs without the joint-limit prior, and the ablations.
 
-For each scene (the bundled ``sample_scenes/inverted_arm`` and, when rendered, the harder
-``results/scenes/inverted_arm_straight`` of ``configs/track/inverted_arm_straight_scene.yaml``) the
-stereo clouds are computed once (not timed), then the whole sequence is tracked under each prior
+For each scene (the bundled ``sample_scenes/inverted_arm`` and, when rendered, the ordinary
+motions ``results/scenes/{circumduction,reach,wave}``: ``armtrack render
+sample_scenes/NAME/scene.yaml -o results/scenes/NAME``) the stereo clouds are computed once
+(not timed), then the whole sequence is tracked under each prior
 setting — ``none``, ``elbow``, ``shoulder``, ``both`` — with the same optimiser, data,
 initialisation and schedule. Runs are interleaved (``--repeat`` rounds of all settings) so that a
 loaded machine slows them alike; the fit rate is frames / summed per-frame fit time (point
@@ -39,7 +40,7 @@ from tracker.track import sequence_metrics, track_clouds  # noqa: E402
 
 SCENES = {
     "inverted_arm": REPO / "sample_scenes" / "inverted_arm",
-    "inverted_arm_straight": REPO / "results" / "scenes" / "inverted_arm_straight",
+    **{n: REPO / "results" / "scenes" / n for n in ("circumduction", "reach", "wave")},
 }
 PRIORS = ("none", "elbow", "shoulder", "both")
 KEYS = (

@@ -2,8 +2,8 @@
 
 The headline test tracks clouds sampled from the true body surface along a motion that makes the
 twist unobservable: the elbow straightens fully, the upper arm twists by 105° while it is
-straight, then the elbow bends again (the harder variant of the inverted-arm scene,
-``configs/track/inverted_arm_straight_scene.yaml``, without rendering). The same optimiser, data,
+straight, then the elbow bends again (the motion of the bundled inverted-arm scene, without
+rendering). The same optimiser, data,
 initialisation and schedule run with and without the priors.
 """
 

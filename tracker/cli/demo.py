@@ -65,7 +65,8 @@ SUMMARY_METRICS = {
     "band_accuracy": "band acc",
     "inverted_rejection": "inv. rej",
     "valid_recall": "recall",
-    "clamp_success": "clamp ok",
+    "clamp_success_when_rejected": "clamp ok",
+    "clamp_excess_when_rejected": "clamp ×",
 }
 
 #: Planes of elevation (degrees) drawn in ``limits_field.png``.
@@ -261,8 +262,8 @@ def run_track_demo(
 
     The bundled ``sample_scenes/inverted_arm`` is tracked twice (:func:`tracker.track.
     compare_with_without_limits`: the same fit with ``fit.prior`` both / none) into
-    ``DIR/track/`` (the bundled scene straightens the elbow fully while the arm twists by 100°,
-    the same motion as ``configs/track/inverted_arm_straight_scene.yaml``). Writes
+    ``DIR/track/`` (the bundled scene straightens the elbow fully while the arm twists by 100°).
+    Writes
     ``DIR/metrics.json`` = ``{"with_limits": …, "without_limits": …}`` and
     ``DIR/track_config.yaml`` (the resolved tracking config; each run folder has its own).
     ``quick`` tracks the first 8 frames only.
@@ -324,7 +325,9 @@ def demo(
     s = Table(
         title="joint limits vs the truth",
         caption="iou on uniform poses, accuracy within 20° of the boundary, rejection of inverted "
-        "poses, recall of valid poses, clamp success (all metrics: limits_eval.md)",
+        "poses, recall of valid poses; clamp: of the rejected invalid band poses, the fraction "
+        "projected into the truth and the median angle moved ÷ the nearest valid angle (all "
+        "metrics: limits_eval.md)",
     )
     s.add_column("model", style="bold", no_wrap=True)
     for label in SUMMARY_METRICS.values():
