@@ -162,25 +162,11 @@ def _in_runs(path: str, runs: Path) -> Path:
 def _run_clouds(spec: Mapping[str, Any], out: Path, runs: Path) -> dict[str, Any]:
     from limits.config import load_config
 
-    from .pointcloud import frame_point_cloud, write_ply
-    from .scene_dir import SceneDir
+    from .pointcloud import write_scene_clouds
     from .stereo import StereoConfig
 
-    sd = SceneDir(_in_runs(spec["scene_dir"], runs))
-    rig = sd.rig()
     cfg = load_config(StereoConfig, spec["stereo"])
-    cams = sorted({c for pair in rig.pairs for c in pair}) or list(rig.names)
-    t0 = time.perf_counter()
-    n_points = []
-    for f in spec["frames"]:
-        cloud = frame_point_cloud(sd.read_images(f, cams), rig, cfg)
-        write_ply(cloud, str(out / f"{f:06d}.ply"))
-        n_points.append(len(cloud.points))
-    return {
-        "stereo_s": time.perf_counter() - t0,
-        "stereo_frames": len(spec["frames"]),
-        "points_median": float(sorted(n_points)[len(n_points) // 2]) if n_points else 0.0,
-    }
+    return write_scene_clouds(_in_runs(spec["scene_dir"], runs), out, cfg, spec["frames"])
 
 
 def _run_track(spec: Mapping[str, Any], out: Path, runs: Path) -> dict[str, Any]:

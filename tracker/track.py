@@ -607,10 +607,7 @@ def track_scene(
     rig = sd.rig()
     truth = sd.read_truth() if sd.truth_json.is_file() else None
     body, T_default = _scene_body_and_torso(sd, truth, load_scene)
-    available = sd.frames(rig.names[0])
-    todo = list(available if frames is None else [f for f in frames if f in set(available)])
-    if not todo:
-        raise SceneDirError(f"{sd.root}: no frames to track (images under images/{rig.names[0]}/)")
+    todo = _frames_to_track(sd, rig, frames)
     viewpoints = np.stack([c.center_mm for c in rig.cameras])
     stereo_time = 0.0
     cache = out / "clouds"
@@ -755,8 +752,11 @@ def compare_with_without_limits(
 ) -> dict[str, Any]:
     """Track one scene twice — priors on (``cfg.fit.prior``, default both) and off — and compare.
 
-    The two runs share the clouds (computed once, cached under ``OUT/with_limits/clouds``) and
-    differ only in ``fit.prior``. Writes ``OUT/with_limits/`` and ``OUT/without_limits/`` (each a
+    The two runs share the clouds and differ only in ``fit.prior``. With ``cache_clouds`` (the
+    default) the clouds are computed first, in a stereo pass of their own, into ``OUT/clouds``
+    (:func:`tracker.pointcloud.write_scene_clouds`), and both runs read them: neither run's fit
+    times then hold the other's stereo work (interleaved with OpenCV's threads, a fit ran ~20%
+    slower). Without it each run computes its own clouds. Writes ``OUT/with_limits/`` and ``OUT/without_limits/`` (each a
     :func:`track_scene` output folder with its resolved config), ``OUT/metrics.json`` =
     ``{"with_limits": …, "without_limits": …}`` (when the scene has truth), ``OUT/comparison.png``
     (both fits over one camera's images of ``figure_frames``, the seed paper's Figure 4) and
@@ -774,12 +774,21 @@ def compare_with_without_limits(
     out = Path(out_dir)
     on = cfg if cfg.fit.prior != "none" else _with_prior(cfg, "both")
     off = _with_prior(cfg, "none")
+    clouds_dir = None
+    if on.cache_clouds:
+        from .pointcloud import write_scene_clouds
+
+        clouds_dir = out / "clouds"
+        sd = SceneDir(scene_dir)
+        todo = _frames_to_track(sd, sd.rig(), frames)
+        write_scene_clouds(scene_dir, clouds_dir, on.stereo, todo)
     run_on = track_scene(
         scene_dir,
         out / "with_limits",
         on,
         limits,
         frames=frames,
+        clouds_dir=clouds_dir,
         limits_path=limits_path,
         on_frame=on_frame,
     )
@@ -789,7 +798,7 @@ def compare_with_without_limits(
         off,
         limits,
         frames=frames,
-        clouds_dir=out / "with_limits" / "clouds" if on.cache_clouds else None,
+        clouds_dir=clouds_dir,
         limits_path=limits_path,
         on_frame=on_frame,
     )
@@ -835,6 +844,18 @@ def compare_with_without_limits(
         "metrics": metrics,
         "figures": figures,
     }
+
+
+def _frames_to_track(sd: Any, rig: Any, frames: Sequence[int] | None) -> list[int]:
+    """The frames of scene folder ``sd`` (rig ``rig``) that :func:`track_scene` tracks: those
+    asked for that have images (all if None); none is an error."""
+    from .scene_dir import SceneDirError
+
+    available = sd.frames(rig.names[0])
+    todo = list(available if frames is None else [f for f in frames if f in set(available)])
+    if not todo:
+        raise SceneDirError(f"{sd.root}: no frames to track (images under images/{rig.names[0]}/)")
+    return todo
 
 
 def _with_prior(cfg: TrackConfig, prior: str) -> TrackConfig:

@@ -294,6 +294,9 @@ def test_demo_tracking_part_writes_the_comparison(model_path: Path, tmp_path: Pa
         json.loads((tmp_path / "track" / "without_limits" / "poses.json").read_text())["prior"]
         == "none"
     )
+    # both runs read the clouds of one stereo pass made before them (no stereo in their times)
+    assert len(list((tmp_path / "track" / "clouds").glob("*.ply"))) == m["with_limits"]["frames"]
+    assert m["with_limits"]["stereo_time_s"] == m["without_limits"]["stereo_time_s"] == 0.0
     for name in (
         "track_config.yaml",
         "track/comparison.png",

@@ -62,11 +62,11 @@ QUICK_FIT = {"guided": {"steps": 60, "refine_rounds": 0, "grid": 48}}
 #: Metrics of the summary table the command prints (the full table is in ``limits_eval.md``).
 SUMMARY_METRICS = {
     "iou": "iou",
-    "band_accuracy": "band acc",
-    "inverted_rejection": "inv. rej",
+    "band_accuracy": "band",
+    "inverted_rejection": "inv.",
     "valid_recall": "recall",
     "clamp_success_when_rejected": "clamp ok",
-    "clamp_excess_when_rejected": "clamp ×",
+    "clamp_excess_when_rejected": "excess",
 }
 
 #: Planes of elevation (degrees) drawn in ``limits_field.png``.
@@ -324,10 +324,10 @@ def demo(
     con = Console(highlight=False)
     s = Table(
         title="joint limits vs the truth",
-        caption="iou on uniform poses, accuracy within 20° of the boundary, rejection of inverted "
-        "poses, recall of valid poses; clamp: of the rejected invalid band poses, the fraction "
-        "projected into the truth and the median angle moved ÷ the nearest valid angle (all "
-        "metrics: limits_eval.md)",
+        caption="iou on uniform poses, band: accuracy within 20° of the boundary, inv.: rejection of "
+        "inverted poses, recall of valid poses; of the rejected invalid band poses, clamp ok: "
+        "the fraction projected into the truth, excess: median angle moved ÷ nearest valid "
+        "angle (all metrics: limits_eval.md)",
     )
     s.add_column("model", style="bold", no_wrap=True)
     for label in SUMMARY_METRICS.values():
