@@ -75,20 +75,22 @@ class Chart:
         """
         r = q @ self._left_matrix(q).T
         w = r[..., :1]
-        sign = torch.where(w < 0, -1.0, 1.0).to(r)
-        v = r[..., 1:] * sign
+        v = r[..., 1:]
         if self.kind == "vector":
-            return v
+            return torch.where(w < 0, -v, v)
+        # the sign of w and the log map's radial factor in one (..., 1) scale: fewer passes over
+        # (..., 3) than flipping v first (this map is half the time of a large contains())
         aw = w.abs()
-        n2 = (v * v).sum(-1, keepdim=True)
-        small = n2 < 1e-12
-        n = torch.sqrt(torch.where(small, torch.ones_like(n2), n2))
+        n = torch.linalg.vector_norm(v, dim=-1, keepdim=True)
+        small = n < 1e-6
+        ns = torch.where(small, torch.ones_like(n), n)
+        n2 = n * n
         scale = torch.where(
             small,
             2.0 / aw.clamp_min(1e-12) * (1.0 - n2 / (3.0 * (aw * aw).clamp_min(1e-12))),
-            2.0 * torch.atan2(n, aw) / n,
+            2.0 * torch.atan2(ns, aw) / ns,
         )
-        return v * scale
+        return v * torch.where(w < 0, -scale, scale)
 
     def from_chart(self, x: torch.Tensor) -> torch.Tensor:
         """Chart points ``(..., 3)`` → unit quaternions ``(..., 4)``, canonical sign.

@@ -15,6 +15,7 @@ boundary — evaluate the field exactly. The answer is identical to ``level(x) >
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -40,6 +41,25 @@ class LookupGrid:
     sub_labels: torch.Tensor
     """``(blocks, s, s, s)`` int8: labels of the subcells of each uncertain cell."""
     sub: int
+    padded: torch.Tensor = dataclasses.field(init=False, repr=False)
+    """``((n0 + 2) (n1 + 2) (n2 + 2),)`` int8: ``labels`` framed by one layer of *outside* cells,
+    so that a query's clamped cell index needs no separate in-box test."""
+    padded_sub_index: torch.Tensor = dataclasses.field(init=False, repr=False)
+    """``sub_index`` on the padded cells (−1 on the frame)."""
+    strides: torch.Tensor = dataclasses.field(init=False, repr=False)
+    """``(3,)`` int64 strides of the padded grid."""
+
+    def __post_init__(self) -> None:
+        n0, n1, n2 = self.labels.shape
+        dev = self.labels.device
+        padded = torch.full((n0 + 2, n1 + 2, n2 + 2), OUTSIDE, dtype=torch.int8, device=dev)
+        padded[1:-1, 1:-1, 1:-1] = self.labels
+        psub = torch.full((n0 + 2, n1 + 2, n2 + 2), -1, dtype=torch.long, device=dev)
+        psub[1:-1, 1:-1, 1:-1] = self.sub_index.reshape(n0, n1, n2)
+        strides = torch.tensor([(n1 + 2) * (n2 + 2), n2 + 2, 1], dtype=torch.long, device=dev)
+        object.__setattr__(self, "padded", padded.reshape(-1))
+        object.__setattr__(self, "padded_sub_index", psub.reshape(-1))
+        object.__setattr__(self, "strides", strides)
 
     @staticmethod
     def _label(blobs: BlobField, centres: torch.Tensor, r: float) -> torch.Tensor:
@@ -102,24 +122,28 @@ class LookupGrid:
         return float((self.sub_labels == UNCERTAIN).sum()) / (self.labels.numel() * self.sub**3)
 
     def contains(self, x: torch.Tensor) -> torch.Tensor:
-        """``level(x) >= 0`` for chart points ``x (..., 3)`` → bool ``(...)``."""
+        """``level(x) >= 0`` for chart points ``x (..., 3)`` → bool ``(...)``.
+
+        Each query's padded cell coordinates ``(x − lo) / h + 1`` are clamped to the frame of
+        outside cells and truncated (= floored, being >= 0): three passes over the batch, then
+        one integer product with the strides and one table look-up.
+        """
         flat = x.reshape(-1, 3)
         n0, n1, n2 = self.labels.shape
-        f = (flat - self.lo.to(flat)) * (1.0 / self.h)
-        in_box = (f >= 0).all(-1) & (f[:, 0] < n0) & (f[:, 1] < n1) & (f[:, 2] < n2)
-        i = f.long()
-        i[:, 0].clamp_(0, n0 - 1)
-        i[:, 1].clamp_(0, n1 - 1)
-        i[:, 2].clamp_(0, n2 - 1)
-        cell = (i[:, 0] * n1 + i[:, 1]) * n2 + i[:, 2]
-        lab = self.labels.reshape(-1)[cell]
-        lab = torch.where(in_box, lab, torch.zeros_like(lab))
+        inv = 1.0 / self.h
+        lo = self.lo.to(flat)
+        # f = (x − lo) / h + 1, in one pass
+        f = torch.addcmul(1.0 - lo * inv, flat, flat.new_tensor(inv))
+        f.clamp_(min=flat.new_zeros(3), max=flat.new_tensor([n0 + 1.0, n1 + 1.0, n2 + 1.0]))
+        i = f.to(torch.long)
+        cell = i @ self.strides
+        lab = self.padded[cell]
         out = lab == INSIDE
         unc = torch.nonzero(lab == UNCERTAIN).flatten()
         if unc.numel():
             s = self.sub
             fs = ((f[unc] - i[unc].to(f.dtype)) * s).long().clamp_(0, s - 1)
-            block = self.sub_index[cell[unc]]
+            block = self.padded_sub_index[cell[unc]]
             sl = self.sub_labels.reshape(-1)[((block * s + fs[:, 0]) * s + fs[:, 1]) * s + fs[:, 2]]
             out[unc] = sl == INSIDE
             exact = unc[sl == UNCERTAIN]

@@ -329,12 +329,12 @@ class JointLimitModel:
             lt = self._left_t[key] = c._left_matrix(q).T.contiguous()
         r = q @ lt
         w = r[..., :1]
-        r = torch.where(w < 0, -r, r)
         v = r[..., 1:]
         if self.chart.kind == "vector":
-            return v
-        n = torch.sqrt((v * v).sum(-1, keepdim=True) + 1e-30)
-        return v * (2.0 * torch.atan2(n, r[..., :1]) / n)
+            return torch.where(w < 0, -v, v)
+        n = torch.linalg.vector_norm(v, dim=-1, keepdim=True).clamp_min(1e-15)
+        scale = 2.0 * torch.atan2(n, w.abs()) / n
+        return v * torch.where(w < 0, -scale, scale)
 
     def _level_values(
         self, q: torch.Tensor, radius: bool = False
