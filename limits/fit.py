@@ -94,8 +94,10 @@ class GuidedFitConfig:
     """Band vertices used in training (a random subset, reweighted, when there are more)."""
     max_far_vertices: int = 8000
     """Other (easy) vertices used in training, reweighted to stand for all of them."""
-    max_samples: int = 3000
-    """Samples used as inside points (a random subset when there are more)."""
+    max_samples: int = 5000
+    """Samples used as inside points (a random subset when there are more). With 3,000 the
+    default subject's IoU varied with the seed between 0.895 and 0.908 (two of six seeds below
+    0.90); with 5,000 and the longer optimisation below, between 0.901 and 0.908."""
     sample_weight: float = 0.5
     """Weight of the samples' loss relative to the vertices' loss."""
     sample_margin: float = 0.35
@@ -118,9 +120,9 @@ class GuidedFitConfig:
     """Rounds that add primitives where inside vertices are missed."""
     add_per_round: int = 6
     """Primitives added per refinement round."""
-    steps: int = 200
+    steps: int = 250
     """Adam steps of the first optimisation."""
-    refine_steps: int = 45
+    refine_steps: int = 80
     """Adam steps after each refinement round."""
     lr: float = 0.02
     """Adam learning rate (chart units per step)."""
