@@ -576,17 +576,18 @@ class JointLimitModel:
           (:attr:`clamp_samples`) nearest to ``q`` in geodesic angle, each taken on ``q``'s
           hemisphere. Where that mean is not inside the model, the ``"gradient"`` method at
           margin 0 moves it onto the boundary. On the default synthetic subject, among the band
-          poses the model rejects, 95% of the clamped poses are valid under the truth, moving
-          1.24× the nearest valid angle (median); a larger ``k`` lands deeper inside (k = 8:
-          93%, 1.235×; k = 12: 97%, 1.25×). Neighbours in the chart's Euclidean metric did worse
-          (k = 8: 94%, 1.26×): the chart stretches angles unevenly. Nearest neighbours: a
+          poses the model rejects, 95.5% of the clamped poses are valid under the truth, moving
+          1.237× the nearest valid angle (median); a larger ``k`` lands deeper inside and moves
+          farther (on an earlier fit: k = 8: 93%, 1.235×; k = 12: 97%, 1.25×). Neighbours in the
+          chart's Euclidean metric did worse (k = 8: 94%, 1.26×): the chart stretches angles
+          unevenly. Nearest neighbours: a
           ``scipy`` k-d tree over ``±`` the samples built at the first call and kept (CPU), or
           ``|q·s|`` + ``topk`` on the input's device (CUDA).
         * ``"gradient"``: damped Newton steps along the field's gradient in the chart to the
           level that lies ``margin_deg`` (default: the model's ``project_margin_deg``) inside the
           boundary; any that still miss are bisected towards the strongest primitive's centre,
-          which is always inside. About 67% valid under the truth (the fitted boundary is off
-          by a few degrees), 1.33× the nearest angle.
+          which is always inside. About 67% valid under the truth on the earlier fit (the
+          fitted boundary is off by a few degrees), 1.33× the nearest angle.
 
         Args:
             q: unit quaternions ``(..., 4)`` (w, x, y, z) or rotation matrices ``(..., 3, 3)``,
