@@ -33,9 +33,8 @@ def truth() -> SyntheticSubject:
 
 
 @pytest.fixture(scope="module")
-def model(truth: SyntheticSubject) -> JointLimitModel:
-    q = truth.sample_valid(3000, torch.Generator().manual_seed(0))
-    return JointLimitModel.fit(q, FAST)
+def model(fast_model: JointLimitModel) -> JointLimitModel:
+    return fast_model
 
 
 @pytest.fixture(scope="module")

@@ -26,13 +26,10 @@ from limits.rotations import (
 )
 from limits.synth import SyntheticSubject
 
-FAST = {"guided": {"steps": 60, "refine_rounds": 0}}
-
 
 @pytest.fixture(scope="module")
-def fitted() -> JointLimitModel:
-    q = SyntheticSubject().sample_valid(3000, torch.Generator().manual_seed(0))
-    return JointLimitModel.fit(q, FAST)
+def fitted(fast_model: JointLimitModel) -> JointLimitModel:
+    return fast_model
 
 
 def _variant(m: JointLimitModel, kind: str, iso: float) -> JointLimitModel:

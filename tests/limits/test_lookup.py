@@ -17,15 +17,11 @@ import torch
 from limits import JointLimitModel, random_quaternion
 from limits.lookup import INSIDE, OUTSIDE, UNCERTAIN, LookupGrid
 from limits.model import _LOOKUP_MIN_BATCH
-from limits.synth import SyntheticSubject
-
-FAST = {"guided": {"steps": 60, "refine_rounds": 0}}
 
 
 @pytest.fixture(scope="module")
-def model() -> JointLimitModel:
-    q = SyntheticSubject().sample_valid(3000, torch.Generator().manual_seed(0))
-    return JointLimitModel.fit(q, FAST)
+def model(fast_model: JointLimitModel) -> JointLimitModel:
+    return fast_model
 
 
 @pytest.fixture(scope="module")
