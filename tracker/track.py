@@ -755,12 +755,13 @@ def compare_with_without_limits(
     The two runs share the clouds and differ only in ``fit.prior``. With ``cache_clouds`` (the
     default) the clouds are computed first, in a stereo pass of their own, into ``OUT/clouds``
     (:func:`tracker.pointcloud.write_scene_clouds`), and both runs read them: neither run's fit
-    times then hold the other's stereo work (interleaved with OpenCV's threads, a fit ran ~20%
-    slower). Without it each run computes its own clouds. Writes ``OUT/with_limits/`` and ``OUT/without_limits/`` (each a
-    :func:`track_scene` output folder with its resolved config), ``OUT/metrics.json`` =
-    ``{"with_limits": …, "without_limits": …}`` (when the scene has truth), ``OUT/comparison.png``
-    (both fits over one camera's images of ``figure_frames``, the seed paper's Figure 4) and
-    ``OUT/errors.png`` (both runs' errors against frame).
+    times then hold stereo work (interleaved with OpenCV's threads, a fit ran ~20% slower).
+    Without it each run computes its own clouds. Writes ``OUT/with_limits/`` and
+    ``OUT/without_limits/`` (each a :func:`track_scene` output folder with its resolved
+    config), ``OUT/metrics.json`` = ``{"with_limits": …, "without_limits": …}`` (when the scene
+    has truth), ``OUT/comparison.png`` (both fits over one camera's images of
+    ``figure_frames``, the seed paper's Figure 4) and ``OUT/errors.png`` (both runs' errors
+    against frame).
 
     Returns:
         ``{"with_limits": TrackRun, "without_limits": TrackRun, "metrics": dict | None,
