@@ -753,7 +753,7 @@ def fit_arm(
     plain Levenberg–Marquardt step. The prior's residual curves up past the boundary, so a step
     cut back to the linearised boundary can still land well outside; such a rejected trial
     corrects ``J`` by its secant (:func:`_secant_update`) before the retry, which then stops near
-    the real boundary (on the inverted-arm scene: 16 rejected trials instead of 34).
+    the real boundary (on the inverted-arm scene: 15 rejected trials instead of 26).
 
     Where the prior is certainly 0 it is not evaluated at all: at the start and with each
     linearisation of the prior the model also returns its certified inside radius
