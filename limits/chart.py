@@ -17,7 +17,7 @@ defined on the chart is even in ``q`` (the double cover).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Literal
 
 import torch
@@ -40,6 +40,10 @@ class Chart:
 
     kind: ChartKind
     centre: torch.Tensor
+    _left_t: dict[tuple[torch.dtype, torch.device], torch.Tensor] = field(
+        default_factory=dict, init=False, repr=False, compare=False
+    )
+    """``Lᵀ`` of :meth:`_left_matrix` per dtype and device, made at first use."""
 
     def __post_init__(self) -> None:
         if self.kind not in CHARTS:
@@ -63,9 +67,17 @@ class Chart:
             )
         )
 
+    def left_t(self, like: torch.Tensor) -> torch.Tensor:
+        """``Lᵀ (4, 4)`` in ``like``'s dtype and device (cached): ``q_c⁻¹ ⊗ q = q @ Lᵀ``."""
+        key = (like.dtype, like.device)
+        lt = self._left_t.get(key)
+        if lt is None:
+            lt = self._left_t[key] = self._left_matrix(like).T
+        return lt
+
     def relative(self, q: torch.Tensor) -> torch.Tensor:
         """``q_c⁻¹ ⊗ q`` with ``w >= 0``: ``(..., 4)`` → ``(..., 4)``."""
-        return canonical_quaternion(q @ self._left_matrix(q).T)
+        return canonical_quaternion(q @ self.left_t(q))
 
     def to_chart(self, q: torch.Tensor) -> torch.Tensor:
         """Unit quaternions ``(..., 4)`` → chart points ``(..., 3)`` (same for ``q`` and ``−q``).
@@ -73,7 +85,7 @@ class Chart:
         A fused path (one 4×4 matmul, then the log map), differentiable everywhere (the
         rotation vector uses a series expansion at the centre).
         """
-        r = q @ self._left_matrix(q).T
+        r = q @ self.left_t(q)
         w = r[..., :1]
         v = r[..., 1:]
         if self.kind == "vector":

@@ -97,7 +97,7 @@ class GuidedFitConfig:
     max_samples: int = 5000
     """Samples used as inside points (a random subset when there are more). With 3,000 the
     default subject's IoU varied with the seed between 0.895 and 0.908 (two of six seeds below
-    0.90); with 5,000 and the longer optimisation below, between 0.901 and 0.908."""
+    0.90); with 5,000 and the longer optimisation below, between 0.901 and 0.910 (seeds 0–11)."""
     sample_weight: float = 0.5
     """Weight of the samples' loss relative to the vertices' loss."""
     sample_margin: float = 0.35

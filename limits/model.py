@@ -175,7 +175,6 @@ class JointLimitModel:
         # the field and the chart in each dtype / device queried so far (built once, then reused)
         self._fields: dict[tuple[torch.dtype, torch.device], BlobField] = {}
         self._charts: dict[tuple[torch.dtype, torch.device], Chart] = {}
-        self._left_t: dict[tuple[torch.dtype, torch.device], torch.Tensor] = {}
         self._qtables: dict[tuple[torch.dtype, torch.device], tuple[torch.Tensor, ...]] = {}
 
     # ------------------------------------------------------------------------------------ fitting
@@ -299,10 +298,8 @@ class JointLimitModel:
         With ``check=False`` ``q`` must already be a float32/float64 tensor of unit quaternions
         ``(..., 4)``: nothing is validated (no host–device synchronisation).
         """
-        if check:
-            t = self._checked_quaternions(q)
-            return t, self._chart_like(t).to_chart(t)
-        return q, self._fast_chart(q)  # type: ignore[return-value]
+        t = self._checked_quaternions(q) if check else q
+        return t, self._chart_like(t).to_chart(t)  # type: ignore[arg-type]
 
     @staticmethod
     def _checked_quaternions(q: object) -> torch.Tensor:
@@ -314,47 +311,41 @@ class JointLimitModel:
             return matrix_to_quaternion(check_rotation_matrix(t, "q"))
         return check_unit_quaternion(t, "q")
 
-    def _fast_chart(self, q: torch.Tensor) -> torch.Tensor:
-        """:meth:`Chart.to_chart` with the centre's 4×4 product matrix cached (fewer small ops).
-
-        The same maps (a test pins them equal): ``r = q_c⁻¹ ⊗ q`` on the ``w >= 0`` side, then
-        ``x = v`` (vector chart) or ``x = v · 2 atan2(|v|, w) / |v|`` (rotation vector; a tiny
-        floor under ``|v|`` keeps value and gradient finite at the centre, where the ratio is
-        ``2 / w`` to rounding).
-        """
-        key = self._key(q)
-        lt = self._left_t.get(key)
-        if lt is None:
-            c = self._chart_like(q)
-            lt = self._left_t[key] = c._left_matrix(q).T.contiguous()
-        r = q @ lt
-        w = r[..., :1]
-        v = r[..., 1:]
-        if self.chart.kind == "vector":
-            return torch.where(w < 0, -v, v)
-        n = torch.linalg.vector_norm(v, dim=-1, keepdim=True).clamp_min(1e-15)
-        scale = 2.0 * torch.atan2(n, w.abs()) / n
-        return v * torch.where(w < 0, -scale, scale)
-
     def _level_values(
         self, q: torch.Tensor, radius: bool = False
     ) -> tuple[torch.Tensor, torch.Tensor | None]:
         """The level ``(...)`` of unit quaternions ``q (..., 4)``, unchecked, and with ``radius``
         the certified inside radius ``(...)``.
 
-        Values only (no autograd) of up to ``_FAST_CHUNK`` rows take :meth:`_fused_rows` (chart
-        map, field and radius in one pass: what an optimiser's inner loop, a handful of poses per
-        call and so bound by the number of small ops, pays); larger batches, and anything that
-        may be differentiated, take the general path.
+        Values only (no autograd) of up to ``_FAST_CHUNK`` rows, and values with the radius at
+        any size, take :meth:`_fused_rows` (chart map, field and radius in one pass: what an
+        optimiser's inner loop, a handful of poses per call and so bound by the number of small
+        ops, pays); larger batches, and anything that may be differentiated, take the general
+        path.
         """
         flat = q.reshape(-1, 4)
-        if flat.shape[0] <= _FAST_CHUNK and not _needs_x_grad(flat):
-            g, rad = self._fused_rows(flat, radius)
+        if not _needs_x_grad(flat) and (radius or flat.shape[0] <= _FAST_CHUNK):
+            g, rad = self._fused_chunks(flat, radius)
             shape = q.shape[:-1]
             return g.reshape(shape), None if rad is None else rad.reshape(shape)
-        x = self._fast_chart(q)
+        x = self._chart_like(q).to_chart(q)
         rad = self.inside_radius_rad(q, check=False) if radius else None
         return self._blobs(x).level(x), rad
+
+    def _fused_chunks(
+        self, flat: torch.Tensor, radius: bool
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """:meth:`_fused_rows` over ``flat (n, 4)`` in blocks of ``_FAST_CHUNK`` rows."""
+        if 0 < flat.shape[0] <= _FAST_CHUNK:  # the optimisers' case: no concatenation
+            return self._fused_rows(flat, radius)
+        parts = [
+            self._fused_rows(flat[s : s + _FAST_CHUNK], radius)
+            for s in range(0, flat.shape[0], _FAST_CHUNK)
+        ]
+        if not parts:
+            return flat.new_zeros(0), flat.new_zeros(0) if radius else None
+        g = torch.cat([p[0] for p in parts])
+        return g, torch.cat([p[1] for p in parts]) if radius else None  # type: ignore[misc]
 
     def _fused_rows(
         self, flat: torch.Tensor, radius: bool
@@ -412,7 +403,7 @@ class JointLimitModel:
         """The cached tables of :meth:`_fused_rows`: ``[L | c L₁₋₃ W₀₋₂]`` ``(4, 4 + P)``,
         ``c² W₃`` ``(1, P)``, ``W₄ − log iso`` ``(P,)`` (``L``: the chart centre's left product;
         ``c = 2`` for ``rotvec``, 1 for ``vector``), the radii ``(P,)`` and ``1 − log(iso) / k``."""
-        lt = self._chart_like(like)._left_matrix(like).T
+        lt = self._chart_like(like).left_t(like)
         blobs = self._blobs(like)
         w, _ = blobs._tables_like(lt)
         c = 2.0 if self.chart.kind == "rotvec" else 1.0
@@ -438,13 +429,8 @@ class JointLimitModel:
         """
         if check:
             q = self._checked_quaternions(q)
-        t = q.detach().reshape(-1, 4)  # type: ignore[union-attr]
-        parts = [
-            self._fused_rows(t[s : s + _FAST_CHUNK], True)[1]
-            for s in range(0, t.shape[0], _FAST_CHUNK)
-        ]
-        out = torch.cat(parts) if parts else t.new_zeros(0)  # type: ignore[arg-type]
-        return out.reshape(q.shape[:-1])  # type: ignore[union-attr]
+        rad = self._fused_chunks(q.detach().reshape(-1, 4), True)[1]  # type: ignore[union-attr]
+        return rad.reshape(q.shape[:-1])  # type: ignore[union-attr,union-attr]
 
     def _key(self, like: torch.Tensor) -> tuple[torch.dtype, torch.device]:
         return (like.dtype, like.device)
@@ -580,9 +566,8 @@ class JointLimitModel:
           1.237× the nearest valid angle (median); a larger ``k`` lands deeper inside and moves
           farther (on an earlier fit: k = 8: 93%, 1.235×; k = 12: 97%, 1.25×). Neighbours in the
           chart's Euclidean metric did worse (k = 8: 94%, 1.26×): the chart stretches angles
-          unevenly. Nearest neighbours: a
-          ``scipy`` k-d tree over ``±`` the samples built at the first call and kept (CPU), or
-          ``|q·s|`` + ``topk`` on the input's device (CUDA).
+          unevenly. Nearest neighbours: a ``scipy`` k-d tree over ``±`` the samples built at the
+          first call and kept (CPU), or ``|q·s|`` + ``topk`` on the input's device (CUDA).
         * ``"gradient"``: damped Newton steps along the field's gradient in the chart to the
           level that lies ``margin_deg`` (default: the model's ``project_margin_deg``) inside the
           boundary; any that still miss are bisected towards the strongest primitive's centre,
@@ -709,8 +694,7 @@ class JointLimitModel:
                 q.to(torch.float64).numpy(), k=k, workers=torch.get_num_threads()
             )
             idx = torch.as_tensor(idx, dtype=torch.long).reshape(q.shape[0], k)
-            both = torch.cat([samples, -samples])
-            mean = both[idx].sum(1)
+            mean = torch.from_numpy(self._clamp_tree.data)[idx].sum(1)  # the tree's ±samples
         else:
             key = self._key(q)
             s = self._clamp_like.get(key)

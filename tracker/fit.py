@@ -59,10 +59,10 @@ learned range (a penalty of order 1 against a data difference of 0), and the elb
 schedule are used, with only these two terms off (``benchmarks/bench_track.py`` has the
 ablations) — and one use of the field outside the objective: with it, the extra twist starts
 near a straight elbow that lie outside the learned range are turned back inside it
-(``FitConfig.straight_twist_fractions``), impossible poses are not tried. A slightly bent elbow is enough to see the twist in clean stereo clouds: at 5° the
-wrist is 23 mm off the upper arm's axis, and the fit tracks the twist through it with or without
-priors; the trap needs a fully straight elbow while the arm twists by more than 90° (the
-bundled ``sample_scenes/inverted_arm``).
+(``FitConfig.straight_twist_fractions``), impossible poses are not tried. A slightly bent elbow
+is enough to see the twist in clean stereo clouds: at 5° the wrist is 23 mm off the upper arm's
+axis, and the fit tracks the twist through it with or without priors; the trap needs a fully
+straight elbow while the arm twists by more than 90° (the bundled ``sample_scenes/inverted_arm``).
 
 Example:
     >>> import torch

@@ -111,7 +111,7 @@ def test_fast_chart_equals_chart_map(model: JointLimitModel) -> None:
         m = JointLimitModel(model.blobs, Chart(kind, model.chart.centre), boundary_scale=1.0)
         ref = m.chart.to_chart(q)
         for s in (1.0, -1.0):
-            got = m._fast_chart(s * q)
+            got = m._chart_like(s * q).to_chart(s * q)
             assert torch.allclose(got, ref, rtol=1e-12, atol=1e-12), f"{kind}: {_worst(got, ref)}"
 
 

@@ -263,8 +263,7 @@ def run_track_demo(
     The bundled ``sample_scenes/inverted_arm`` is tracked twice (:func:`tracker.track.
     compare_with_without_limits`: the same fit with ``fit.prior`` both / none) into
     ``DIR/track/`` (the bundled scene straightens the elbow fully while the arm twists by 100°).
-    Writes
-    ``DIR/metrics.json`` = ``{"with_limits": …, "without_limits": …}`` and
+    Writes ``DIR/metrics.json`` = ``{"with_limits": …, "without_limits": …}`` and
     ``DIR/track_config.yaml`` (the resolved tracking config; each run folder has its own).
     ``quick`` tracks the first 8 frames only.
 
