@@ -29,9 +29,10 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from limits.fileio import atomic_write  # noqa: E402
-from tracker.batch import run_batch  # noqa: E402
-from tracker.experiment import load_experiment, plan_experiment  # noqa: E402
+from armtrack.tracker.experiments.batch import run_batch  # noqa: E402
+from armtrack.tracker.experiments.experiment import load_experiment, plan_experiment  # noqa: E402
+
+from armtrack.fileio import atomic_write  # noqa: E402
 
 
 def experiment(path: Path, frames: int) -> Path:

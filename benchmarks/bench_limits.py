@@ -2,7 +2,7 @@
 
 Each figure stands beside a plain baseline measured in the same run where one exists:
 
-* ``fit`` — ``armtrack limits fit``'s path (:func:`limits.cli.fit_files`, default config) on the
+* ``fit`` — ``armtrack limits fit``'s path (:func:`armtrack.limits.cli.fit_files`, default config) on the
   default synthetic subject's ``trials.csv`` (``--frames``, default 24 000); baselines: fitting
   the three baseline models on the same frames;
 * ``contains`` — the model's lookup grid (:meth:`JointLimitModel.contains`) vs the exact field
@@ -42,10 +42,10 @@ import torch
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from limits import JointLimitModel, random_quaternion  # noqa: E402
-from limits.baselines import EulerBox, NearestNeighbourField, SwingTwistCone  # noqa: E402
-from limits.cli import _trial_quaternions, fit_files, json_safe  # noqa: E402
-from limits.synth import SyntheticSubject, write_synthetic_subject  # noqa: E402
+from armtrack.limits import JointLimitModel, random_quaternion  # noqa: E402
+from armtrack.limits.baselines import EulerBox, NearestNeighbourField, SwingTwistCone  # noqa: E402
+from armtrack.limits.cli import _trial_quaternions, fit_files, json_safe  # noqa: E402
+from armtrack.limits.synth import SyntheticSubject, write_synthetic_subject  # noqa: E402
 
 
 def best_of(fn: Callable[[], Any], repeat: int) -> tuple[float, Any]:

@@ -3,7 +3,7 @@
 For each subject (the default one, then ``--held-out`` subjects of the same kind drawn with
 ``SubjectROM.perturbed(seed)``): write the subject (trials + labelled test poses), fit the
 ``guided`` and the ``paper`` models and the three baselines on its trials, and score them all
-against the truth with :func:`limits.evaluate.evaluate`. Prints one table per subject and the
+against the truth with :func:`armtrack.limits.evaluate.evaluate`. Prints one table per subject and the
 mean over held-out subjects, and writes everything as JSON.
 
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/bench_limits_quality.py            # ~5 min
@@ -20,13 +20,13 @@ import time
 from pathlib import Path
 
 import torch
+from armtrack.limits import JointLimitModel, frames_from_markers
+from armtrack.limits.baselines import EulerBox, NearestNeighbourField, SwingTwistCone
+from armtrack.limits.evaluate import evaluate, format_table
+from armtrack.limits.io import read_markers_csv
+from armtrack.limits.synth import SubjectROM, load_synthetic_subject, write_synthetic_subject
 
-from limits import JointLimitModel, frames_from_markers
-from limits.baselines import EulerBox, NearestNeighbourField, SwingTwistCone
-from limits.evaluate import evaluate, format_table
-from limits.fileio import atomic_write
-from limits.io import read_markers_csv
-from limits.synth import SubjectROM, load_synthetic_subject, write_synthetic_subject
+from armtrack.fileio import atomic_write
 
 COLUMNS = (
     "iou",

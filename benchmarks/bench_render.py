@@ -4,7 +4,7 @@ The scene is a posed right arm made of the renderer's own primitives (a torso el
 upper-arm and forearm capsules, a hand ellipsoid) about 2 m from the cameras of
 ``configs/rigs/default.yaml``; the arm moves through a few shoulder/elbow poses.
 
-Each frame is rendered by :func:`tracker.render.render_views` (cached background, rays cast only
+Each frame is rendered by :func:`armtrack.tracker.synthetic.render.render_views` (cached background, rays cast only
 where the body can be) and by the plain reference path ``_render_views_reference`` (every ray into
 the whole scene, every pixel shaded), alternately in the same run, so the speed-up is measured
 under the same machine load; the two must give identical images, depths and labels.
@@ -30,8 +30,8 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from tracker.cameras import Rig, load_rig  # noqa: E402
-from tracker.render import (  # noqa: E402
+from armtrack.tracker.sensing.cameras import Rig, load_rig  # noqa: E402
+from armtrack.tracker.synthetic.render import (  # noqa: E402
     BackgroundConfig,
     Primitive,
     _render_views_reference,
@@ -53,7 +53,7 @@ def _frame(R: np.ndarray, t: np.ndarray) -> np.ndarray:
 def arm_scene(i: int, n: int) -> list[Primitive]:
     """Frame ``i`` of ``n``: torso + head + a right arm (shoulder at the origin) that raises and bends.
 
-    World frame of :mod:`tracker.cameras`: mm, Z up, the subject faces +Y, its right is +X.
+    World frame of :mod:`armtrack.tracker.sensing.cameras`: mm, Z up, the subject faces +Y, its right is +X.
     """
     s = i / max(n - 1, 1)
     elev = np.radians(20 + 70 * s)  # upper arm elevation from hanging

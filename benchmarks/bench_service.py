@@ -15,8 +15,8 @@ happens), then, with an httpx client (``TCP_NODELAY`` on):
   in-process.
 * Tracking the bundled ``sample_scenes/inverted_arm``: ``--frames`` frame-sets (4 PNGs each, the
   files' bytes as a camera client would send them) posted as multipart to one session, against
-  the same steps in-process (PNG decode + :func:`tracker.pointcloud.frame_point_cloud` + one
-  :class:`tracker.track.SequenceTracker` warm-started from the scene's truth at the first frame,
+  the same steps in-process (PNG decode + :func:`armtrack.tracker.sensing.pointcloud.frame_point_cloud` + one
+  :class:`armtrack.tracker.fitting.sequence.SequenceTracker` warm-started from the scene's truth at the first frame,
   same frames, same torso poses). Rounds alternate service / in-process (``--rounds``, best
   round kept); the **overhead ratio** is service time / in-process time over the frames (target
   ≤ 1.20). The poses of both must agree.
@@ -53,7 +53,7 @@ import orjson
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from limits.fileio import atomic_write  # noqa: E402
+from armtrack.fileio import atomic_write  # noqa: E402
 
 SCENE = REPO / "sample_scenes" / "inverted_arm"
 QUICK_FIT = {"guided": {"steps": 80, "refine_rounds": 1}}
@@ -72,9 +72,9 @@ def model_path(arg: Path | None) -> Path:
             return p
     path = REPO / "results" / "bench_service_model.json"
     if not path.is_file():
-        from limits.io import read_markers_csv
-        from limits.model import JointLimitModel
-        from limits.synth import write_synthetic_subject
+        from armtrack.limits.io import read_markers_csv
+        from armtrack.limits.model import JointLimitModel
+        from armtrack.limits.synth import write_synthetic_subject
 
         d = write_synthetic_subject(path.parent / "bench_service_subject", n_frames=6000)
         JointLimitModel.fit_markers(read_markers_csv(d / "trials.csv").markers, QUICK_FIT).save(
@@ -166,8 +166,7 @@ def time_requests(fn, count: int, budget_s: float) -> list[float]:  # type: igno
 
 def bench_limits(client, model, args) -> list[dict]:  # type: ignore[no-untyped-def]
     import torch
-
-    from limits.rotations import random_quaternion
+    from armtrack.limits.rotations import random_quaternion
 
     g = torch.Generator().manual_seed(0)
     q = random_quaternion(args.n, generator=g, dtype=torch.float64).numpy()
@@ -262,11 +261,10 @@ def bench_limits(client, model, args) -> list[dict]:  # type: ignore[no-untyped-
 
 def bench_tracking(client, model, args) -> dict:  # type: ignore[no-untyped-def]
     import cv2
-
-    from tracker.body import ArmBody
-    from tracker.pointcloud import frame_point_cloud
-    from tracker.scene_dir import SceneDir
-    from tracker.track import SequenceTracker, TrackConfig
+    from armtrack.tracker.fitting.body import ArmBody
+    from armtrack.tracker.fitting.sequence import SequenceTracker, TrackConfig
+    from armtrack.tracker.sensing.pointcloud import frame_point_cloud
+    from armtrack.tracker.synthetic.scene_dir import SceneDir
 
     sd = SceneDir(SCENE)
     rig = sd.rig()
@@ -390,8 +388,7 @@ def main() -> None:
     import cv2
     import httpx
     import torch
-
-    from limits.model import JointLimitModel
+    from armtrack.limits.model import JointLimitModel
 
     path = model_path(args.model)
     model = JointLimitModel.load(path)

@@ -2,10 +2,10 @@
 
 Renders a posed right arm (the scene of ``bench_render.py``) from the 4 cameras of
 ``configs/rigs/default.yaml`` (640×480, two stereo pairs, ~2 m), then runs
-:func:`tracker.pointcloud.frame_point_cloud` under several configurations in the same run:
+:func:`armtrack.tracker.sensing.pointcloud.frame_point_cloud` under several configurations in the same run:
 SGBM 3-way vs full SGBM, open3d filtering on vs off, the left–right check (SGBM's internal one vs
 a right-view matcher), half vs full matching resolution, and scenes with and without background
-and with sensor noise. Depth error is :func:`tracker.stereo.depth_errors` (each pair's disparity
+and with sensor noise. Depth error is :func:`armtrack.tracker.sensing.stereo.depth_errors` (each pair's disparity
 against the rendered depth on arm pixels of the left rectified view), pooled over pairs and frames.
 
 Usage::
@@ -29,12 +29,11 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "benchmarks"))
 
+from armtrack.tracker.sensing.cameras import load_rig  # noqa: E402
+from armtrack.tracker.sensing.pointcloud import frame_point_cloud  # noqa: E402
+from armtrack.tracker.sensing.stereo import StereoConfig, depth_errors, summarize_errors  # noqa: E402
+from armtrack.tracker.synthetic.render import BackgroundConfig, render_views  # noqa: E402
 from bench_render import arm_scene  # noqa: E402
-
-from tracker.cameras import load_rig  # noqa: E402
-from tracker.pointcloud import frame_point_cloud  # noqa: E402
-from tracker.render import BackgroundConfig, render_views  # noqa: E402
-from tracker.stereo import StereoConfig, depth_errors, summarize_errors  # noqa: E402
 
 CONFIGS: dict[str, dict] = {
     "default (3way, x0.5, internal LR, filters)": {},

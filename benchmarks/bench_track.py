@@ -33,10 +33,11 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from limits.config import config_to_dict, load_config  # noqa: E402
-from limits.fileio import atomic_write  # noqa: E402
-from tracker.fit import FitConfig  # noqa: E402
-from tracker.track import sequence_metrics, track_clouds  # noqa: E402
+from armtrack.tracker.fitting.arm_fit import FitConfig  # noqa: E402
+from armtrack.tracker.fitting.sequence import sequence_metrics, track_clouds  # noqa: E402
+
+from armtrack.config import config_to_dict, load_config  # noqa: E402
+from armtrack.fileio import atomic_write  # noqa: E402
 
 SCENES = {
     "inverted_arm": REPO / "sample_scenes" / "inverted_arm",
@@ -54,9 +55,9 @@ KEYS = (
 
 
 def default_model(path: Path):  # type: ignore[no-untyped-def]
-    from limits.io import read_markers_csv
-    from limits.model import JointLimitModel
-    from limits.synth import write_synthetic_subject
+    from armtrack.limits.io import read_markers_csv
+    from armtrack.limits.model import JointLimitModel
+    from armtrack.limits.synth import write_synthetic_subject
 
     if not path.is_file():
         d = write_synthetic_subject(path.parent / "bench_track_subject")
@@ -65,8 +66,8 @@ def default_model(path: Path):  # type: ignore[no-untyped-def]
 
 
 def scene_clouds(root: Path) -> tuple[list[tuple[int, np.ndarray]], object, np.ndarray]:
-    from tracker.pointcloud import frame_point_cloud
-    from tracker.scene_dir import SceneDir
+    from armtrack.tracker.sensing.pointcloud import frame_point_cloud
+    from armtrack.tracker.synthetic.scene_dir import SceneDir
 
     sd = SceneDir(root)
     rig = sd.rig()
@@ -77,7 +78,7 @@ def scene_clouds(root: Path) -> tuple[list[tuple[int, np.ndarray]], object, np.n
 
 
 def run_once(clouds, truth, viewpoints, model, prior: str) -> tuple[dict, float, float, int]:  # type: ignore[no-untyped-def]
-    from tracker.body import ArmBody
+    from armtrack.tracker.fitting.body import ArmBody
 
     cfg = load_config(FitConfig, {"prior": prior})
     c0 = time.process_time()

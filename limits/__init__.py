@@ -8,7 +8,7 @@ boundary, a differentiable penalty and the closest valid orientation.
 
 Quaternions are (w, x, y, z), real part first, shape ``(..., 4)``; ``q`` and ``-q`` are the same
 rotation and every query answers the same for both. The maths depend on torch and numpy only;
-file readers (``limits.io``) and the CLI layer (``limits.cli``) are the edges. This package never
+file readers (``armtrack.limits.io``) and the CLI layer (``armtrack.limits.cli``) are the edges. This package never
 imports ``tracker``.
 """
 
@@ -44,9 +44,14 @@ _LAZY = {
 }
 
 if TYPE_CHECKING:  # for type checkers and IDEs: the same names, imported eagerly
-    from .frames import REST_ROTATION, ShoulderFrames, frames_from_markers, thorax_frame
-    from .model import JointLimitModel, LimitsConfig, ModelFileError
-    from .rotations import (
+    from armtrack.limits.frames import (
+        REST_ROTATION,
+        ShoulderFrames,
+        frames_from_markers,
+        thorax_frame,
+    )
+    from armtrack.limits.model import JointLimitModel, LimitsConfig, ModelFileError
+    from armtrack.limits.rotations import (
         axis_angle_to_quaternion,
         canonical_quaternion,
         geodesic_angle,

@@ -3,7 +3,7 @@
 Each model has ``fit(quaternions) -> model`` (a classmethod), ``contains(q) -> bool (...)``,
 ``project(q) -> q (..., 4)`` (its own clamp) and a ``name``. Quaternions are (w, x, y, z), real
 part first, shape ``(..., 4)``, shoulder frames in the ISB thorax frame (see
-:mod:`limits.frames`); ``q`` and ``−q`` get the same answers. Angles are in degrees.
+:mod:`armtrack.limits.frames`); ``q`` and ``−q`` get the same answers. Angles are in degrees.
 
 * :class:`EulerBox` — what rigs and motion-capture tools do: a box on Euler angles.
 * :class:`SwingTwistCone` — what physics engines do (PhysX / Bullet style): an elliptical swing
@@ -21,11 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
-from scipy.spatial import cKDTree
-
-from ._checks import as_float_tensor, check_last_dims, flatten_batch
-from .frames import REST_ROTATION
-from .rotations import (
+from armtrack.limits.frames import REST_ROTATION
+from armtrack.limits.rotations import (
     axis_angle_to_quaternion,
     canonical_quaternion,
     matrix_to_quaternion,
@@ -37,6 +34,9 @@ from .rotations import (
     quaternion_to_matrix,
     slerp,
 )
+from scipy.spatial import cKDTree
+
+from armtrack.checks import as_float_tensor, check_last_dims, flatten_batch
 
 __all__ = ["EulerBox", "NearestNeighbourField", "SwingTwistCone"]
 

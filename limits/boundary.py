@@ -3,7 +3,7 @@
 Around the cloud's centre of mass, the sphere of directions is covered by ``n_sectors`` cones
 (axes on a Fibonacci lattice, half-angle wide enough that neighbouring cones overlap). In each cone
 the sample farthest from the centre of mass is a point of the field's outer boundary (Herda et al.,
-§4.1). Points are chart points ``(n, 3)``; see :mod:`limits.chart`.
+§4.1). Points are chart points ``(n, 3)``; see :mod:`armtrack.limits.chart`.
 """
 
 from __future__ import annotations

@@ -21,8 +21,7 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 import torch
-
-from .rotations import (
+from armtrack.limits.rotations import (
     axis_angle_to_quaternion,
     canonical_quaternion,
     quaternion_multiply,

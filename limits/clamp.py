@@ -1,4 +1,4 @@
-"""Projection helpers of :meth:`limits.model.JointLimitModel.project` (the clamp), and the
+"""Projection helpers of :meth:`armtrack.limits.model.JointLimitModel.project` (the clamp), and the
 stored clamp samples.
 
 * The **gradient** clamp moves chart points along the level's gradient to a target level
@@ -11,7 +11,7 @@ stored clamp samples.
   checked by :func:`read_clamp_samples` / :func:`check_clamp_samples`); the nearest-neighbour
   search lives on the model (it caches its k-d tree).
 
-Chart points are ``(n, 3)`` in the model's chart (:mod:`limits.chart`; radians for ``rotvec``).
+Chart points are ``(n, 3)`` in the model's chart (:mod:`armtrack.limits.chart`; radians for ``rotvec``).
 """
 
 from __future__ import annotations
@@ -19,9 +19,8 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 import torch
-
-from .chart import Chart
-from .field import BlobField, _activations
+from armtrack.limits.chart import Chart
+from armtrack.limits.field import BlobField, _activations
 
 __all__ = [
     "bisect_inside",

@@ -1,7 +1,7 @@
-"""``armtrack limits ...``: fit, check, synth and eval (the CLI layer of :mod:`limits`).
+"""``armtrack limits ...``: fit, check, synth and eval (the CLI layer of :mod:`armtrack.limits`).
 
 * ``armtrack limits fit INPUT [INPUT ...] -o MODEL.json`` — marker files (``.csv``, ``.c3d``,
-  ``.trc``, ``.bvh``) → shoulder frames → a :class:`~limits.JointLimitModel`; several inputs are
+  ``.trc``, ``.bvh``) → shoulder frames → a :class:`armtrack.limits.JointLimitModel`; several inputs are
   concatenated. The model's provenance records each input's path and SHA-256, how it was read,
   the resolved config and the package version.
 * ``armtrack limits check MODEL.json POSES.csv -o RESULT.csv`` — one row per input frame,
@@ -10,7 +10,7 @@
   ``reason``.
 * ``armtrack limits synth -o DIR`` — a synthetic subject with a known range of motion.
 * ``armtrack limits eval MODEL.json --truth DIR`` — the model beside three baselines fitted on
-  the same trials, scored against the truth (:func:`limits.evaluate.evaluate`).
+  the same trials, scored against the truth (:func:`armtrack.limits.evaluate.evaluate`).
 
 Expected user mistakes (missing or unreadable files, unknown labels, bad config, corrupt model,
 values out of range) print one red ``error: …`` line on stderr and exit with status 2; anything
@@ -33,7 +33,7 @@ from typing import TYPE_CHECKING, Annotated, Any, NoReturn
 import typer
 
 if TYPE_CHECKING:  # heavy imports happen inside the commands
-    from .model import JointLimitModel, LimitsConfig
+    from armtrack.limits.model import JointLimitModel, LimitsConfig
 
 __all__ = [
     "CHECK_HEADER",
@@ -99,8 +99,8 @@ def fail(message: str) -> NoReturn:
 def user_errors() -> Iterator[None]:
     """Turn the expected user mistakes into :func:`fail`; other exceptions keep their traceback.
 
-    Expected: :class:`~limits.config.ConfigError`, :class:`~limits.ModelFileError`,
-    :class:`~limits.io.MarkerFileError` and every other ``ValueError`` raised by the library's
+    Expected: :class:`armtrack.config.ConfigError`, :class:`armtrack.limits.ModelFileError`,
+    :class:`armtrack.limits.io.MarkerFileError` and every other ``ValueError`` raised by the library's
     input checks, missing files (``FileNotFoundError``) and files that cannot be written or read
     for permission reasons.
     """
@@ -137,8 +137,9 @@ def _existing_file(path: Path, what: str) -> Path:
 def _resolve_config(
     config: Path | None, overrides: Sequence[str], method: str | None
 ) -> LimitsConfig:
-    from .config import load_config
-    from .model import LimitsConfig
+    from armtrack.limits.model import LimitsConfig
+
+    from armtrack.config import load_config
 
     sets = list(overrides or [])
     if method is not None:
@@ -159,8 +160,8 @@ def fit_files(
 
     Args:
         inputs: marker files (``.csv``, ``.c3d``, ``.trc``, ``.bvh``); their frames are pooled.
-        config: the fit's settings (default :class:`~limits.LimitsConfig`).
-        markerset, units, joint, side: how to read the files (see :func:`limits.io.read_markers`).
+        config: the fit's settings (default :class:`armtrack.limits.LimitsConfig`).
+        markerset, units, joint, side: how to read the files (see :func:`armtrack.limits.io.read_markers`).
 
     Returns:
         The fitted model; ``fit_report["frames"]`` has frames in / used / dropped by reason (all
@@ -172,11 +173,11 @@ def fit_files(
             frames (every message names the file and the fix).
     """
     import torch
+    from armtrack.limits.frames import frames_from_markers
+    from armtrack.limits.io import read_markers
+    from armtrack.limits.model import JointLimitModel, LimitsConfig
 
-    from .fileio import sha256_file
-    from .frames import frames_from_markers
-    from .io import read_markers
-    from .model import JointLimitModel, LimitsConfig
+    from armtrack.fileio import sha256_file
 
     cfg = config if config is not None else LimitsConfig()
     if not inputs:
@@ -268,16 +269,15 @@ def check_file(
     ``valid`` is 1 or 0; frames that cannot be evaluated get ``None`` in ``valid``, ``field`` and
     ``distance_deg`` and a ``reason``. A quaternion table (``frame,w,x,y,z``) is taken as the
     shoulder rotation in the model's reference frame; a marker file goes through
-    :func:`limits.frames_from_markers` with the model's reference and elbow-flexion threshold.
+    :func:`armtrack.limits.frames_from_markers` with the model's reference and elbow-flexion threshold.
 
     Raises:
         ValueError: the model is for another side, the poses file is unreadable, or its markers
             cannot give the model's reference frame.
     """
     import torch
-
-    from .frames import frames_from_markers
-    from .io import read_poses
+    from armtrack.limits.frames import frames_from_markers
+    from armtrack.limits.io import read_poses
 
     if side != model.side:
         raise UserError(
@@ -331,8 +331,8 @@ def check_file(
 
 
 def _trial_quaternions(model: JointLimitModel, subject_dir: Path) -> tuple[Any, dict[str, Any]]:
-    from .frames import frames_from_markers
-    from .io import read_markers
+    from armtrack.limits.frames import frames_from_markers
+    from armtrack.limits.io import read_markers
 
     data = read_markers(subject_dir / "trials.csv")
     frames = frames_from_markers(
@@ -349,22 +349,22 @@ def evaluate_model(
 ) -> dict[str, Any]:
     """The model and three baselines fitted on the truth folder's trials, scored against the truth.
 
-    The baselines (:class:`~limits.baselines.EulerBox`, :class:`~limits.baselines.SwingTwistCone`,
-    :class:`~limits.baselines.NearestNeighbourField`) are fitted on ``trials.csv`` through the same
-    pipeline as ``armtrack limits fit`` (:func:`limits.io.read_markers` →
-    :func:`limits.frames_from_markers` with the model's side, reference and elbow threshold).
+    The baselines (:class:`armtrack.limits.baselines.EulerBox`, :class:`armtrack.limits.baselines.SwingTwistCone`,
+    :class:`armtrack.limits.baselines.NearestNeighbourField`) are fitted on ``trials.csv`` through the same
+    pipeline as ``armtrack limits fit`` (:func:`armtrack.limits.io.read_markers` →
+    :func:`armtrack.limits.frames_from_markers` with the model's side, reference and elbow threshold).
 
     Returns:
         ``{"rows": [...], "trial_frames": {...}, "baselines": {...}, "truth": str}``; rows as
-        :func:`limits.evaluate.evaluate` gives them, the model's first (named ``"model"``).
+        :func:`armtrack.limits.evaluate.evaluate` gives them, the model's first (named ``"model"``).
 
     Raises:
         ValueError / FileNotFoundError: the folder is not a synthetic subject, or the model is
             for the left side (the synthetic subject is a right shoulder).
     """
-    from .baselines import EulerBox, NearestNeighbourField, SwingTwistCone
-    from .evaluate import evaluate
-    from .synth import load_synthetic_subject
+    from armtrack.limits.baselines import EulerBox, NearestNeighbourField, SwingTwistCone
+    from armtrack.limits.evaluate import evaluate
+    from armtrack.limits.synth import load_synthetic_subject
 
     d = Path(truth_dir)
     if not d.is_dir():
@@ -420,7 +420,7 @@ def json_safe(o: Any) -> Any:
 
 def write_json(path: str | Path, data: Any) -> None:
     """Strict JSON (NaN as ``null``), written atomically."""
-    from .fileio import atomic_write
+    from armtrack.fileio import atomic_write
 
     with atomic_write(path) as f:
         json.dump(json_safe(data), f, indent=1, allow_nan=False)
@@ -462,10 +462,9 @@ def print_fit_report(model: JointLimitModel, out: Path | None = None) -> None:
 
 def print_eval_table(rows: Sequence[dict[str, object]], title: str = "limits eval") -> None:
     """On a terminal a rich table (metrics as rows, models as columns, narrow enough for it);
-    otherwise (piped, captured) the plain Markdown table of :func:`limits.evaluate.format_table`."""
+    otherwise (piped, captured) the plain Markdown table of :func:`armtrack.limits.evaluate.format_table`."""
+    from armtrack.limits.evaluate import METRICS, format_table
     from rich.table import Table
-
-    from .evaluate import METRICS, format_table
 
     con = _stdout()
     if not con.is_terminal:
@@ -564,8 +563,8 @@ def check_cmd(
     joint: JointOpt = None,
 ) -> None:
     """Check poses against a model: frame,valid,field,distance_deg,reason per frame."""
-    from .io import write_rows_csv
-    from .model import JointLimitModel
+    from armtrack.limits.io import write_rows_csv
+    from armtrack.limits.model import JointLimitModel
 
     with user_errors():
         model = JointLimitModel.load(model_path)
@@ -622,8 +621,9 @@ def synth_cmd(
             raise UserError(f"--noise-mm: expected a non-negative number, got {noise_mm}")
         if test_poses < 20:
             raise UserError(f"--test-poses: expected at least 20, got {test_poses}")
-        from .config import load_config
-        from .synth import SubjectROM, write_synthetic_subject
+        from armtrack.limits.synth import SubjectROM, write_synthetic_subject
+
+        from armtrack.config import load_config
 
         rom = load_config(SubjectROM, subject) if subject is not None else SubjectROM()
         t0 = time.perf_counter()
@@ -669,7 +669,7 @@ def eval_cmd(
     ] = None,
 ) -> None:
     """Score a model and three baselines against a synthetic subject's truth."""
-    from .model import JointLimitModel
+    from armtrack.limits.model import JointLimitModel
 
     with user_errors():
         model = JointLimitModel.load(model_path)

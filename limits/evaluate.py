@@ -2,7 +2,7 @@
 
 A model is anything :class:`LimitLike`: ``contains(q) -> bool (n,)`` and ``project(q) -> (n, 4)``
 for ``q`` a float64 tensor ``(n, 4)`` of (w, x, y, z) quaternions in the ISB thorax frame
-(:mod:`limits.frames`). The truth and the test poses come from :mod:`limits.synth`.
+(:mod:`armtrack.limits.frames`). The truth and the test poses come from :mod:`armtrack.limits.synth`.
 
 Metrics (one row per model; fractions in [0, 1], angles in degrees):
 
@@ -23,7 +23,7 @@ Metrics (one row per model; fractions in [0, 1], angles in degrees):
   the model wrongly accepts, which it leaves where they are: ratio 0);
 * ``seconds`` — the time the model took to answer all the queries.
 
-The truth itself (:class:`~limits.synth.SyntheticSubject`, whose ``project`` is the exact nearest
+The truth itself (:class:`armtrack.limits.synth.SyntheticSubject`, whose ``project`` is the exact nearest
 valid orientation) is the reference row: ``evaluate(..., include_truth=True)`` adds it as
 ``"truth"``. It is the ceiling a perfect model reaches (not the truth seen through marker noise).
 """
@@ -39,9 +39,13 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 import torch
-
-from .rotations import geodesic_angle
-from .synth import SyntheticSubject, SyntheticSubjectFiles, TestPoses, load_synthetic_subject
+from armtrack.limits.rotations import geodesic_angle
+from armtrack.limits.synth import (
+    SyntheticSubject,
+    SyntheticSubjectFiles,
+    TestPoses,
+    load_synthetic_subject,
+)
 
 __all__ = ["METRICS", "LimitLike", "evaluate", "format_table"]
 
@@ -154,8 +158,8 @@ def evaluate(
 
     Args:
         models: name → model with ``contains`` and ``project`` (see :class:`LimitLike`).
-        data: a subject folder written by :func:`limits.synth.write_synthetic_subject`, its
-            :class:`~limits.synth.SyntheticSubjectFiles`, or a ``(subject, test_poses)`` pair.
+        data: a subject folder written by :func:`armtrack.limits.synth.write_synthetic_subject`, its
+            :class:`armtrack.limits.synth.SyntheticSubjectFiles`, or a ``(subject, test_poses)`` pair.
         n_uniform_clamp: how many invalid ``uniform`` poses to project for ``uniform_clamp_*``.
         include_truth: add the truth itself as a model named ``"truth"`` (the ceiling).
         seed: chooses the sample of invalid ``uniform`` poses.

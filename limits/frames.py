@@ -39,9 +39,9 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 import torch
+from armtrack.limits.rotations import matrix_to_quaternion
 
-from ._checks import as_float_tensor, check_last_dims
-from .rotations import matrix_to_quaternion
+from armtrack.checks import as_float_tensor, check_last_dims
 
 __all__ = [
     "REST_ROTATION",
@@ -68,7 +68,7 @@ class ShoulderFrames:
     Attributes:
         rotations: ``(n, 3, 3)`` float64, shoulder frame in the reference frame (valid frames).
         quaternions: ``(n, 4)`` float64, the same as (w, x, y, z), canonical sign ``w >= 0``
-            (not yet made sign-consistent as a field; see :func:`limits.rotations.sign_consistent`).
+            (not yet made sign-consistent as a field; see :func:`armtrack.limits.rotations.sign_consistent`).
         frame_index: ``(n,)`` int64, index of each valid frame in the input.
         elbow_flexion_deg: ``(frames,)`` float64 for every input frame (NaN where undefined).
         valid: ``(frames,)`` bool.

@@ -20,8 +20,7 @@ import math
 from dataclasses import dataclass
 
 import torch
-
-from .field import BlobField
+from armtrack.limits.field import BlobField
 
 __all__ = ["LookupGrid"]
 

@@ -1,7 +1,7 @@
 """``JointLimitModel``: a fitted joint-limit field and the questions it answers.
 
 Inputs are orientations of the joint's child segment in its reference frame (for the shoulder:
-the humerus frame of :mod:`limits.frames` in the ISB thorax or lab frame), as unit quaternions
+the humerus frame of :mod:`armtrack.limits.frames` in the ISB thorax or lab frame), as unit quaternions
 ``(..., 4)`` in (w, x, y, z) order or rotation matrices ``(..., 3, 3)``. Any leading batch
 shape, float32 or float64, on any device: outputs follow the input's dtype and device. ``q`` and
 ``−q`` always get the same answer.
@@ -38,11 +38,8 @@ from pathlib import Path
 from typing import Any, Literal
 
 import torch
-from pydantic.dataclasses import dataclass
-
-from ._checks import as_float_tensor, check_rotation_matrix, check_unit_quaternion
-from .chart import Chart
-from .clamp import (
+from armtrack.limits.chart import Chart
+from armtrack.limits.clamp import (
     bisect_inside,
     boundary_scale,
     check_clamp_samples,
@@ -50,13 +47,16 @@ from .clamp import (
     read_clamp_samples,
     round_to,
 )
-from .config import STRICT, config_to_dict, load_config
-from .field import _EXP_FLOOR, _FAST_CHUNK, BlobField, _needs_x_grad
-from .fileio import atomic_write
-from .fit import GuidedFitConfig, PaperFitConfig, fit_guided, fit_paper
-from .frames import frames_from_markers
-from .lookup import LookupGrid
-from .rotations import geodesic_angle, quaternion_mean
+from armtrack.limits.field import _EXP_FLOOR, _FAST_CHUNK, BlobField, _needs_x_grad
+from armtrack.limits.field_fit import GuidedFitConfig, PaperFitConfig, fit_guided, fit_paper
+from armtrack.limits.frames import frames_from_markers
+from armtrack.limits.lookup import LookupGrid
+from armtrack.limits.rotations import geodesic_angle, quaternion_mean
+from pydantic.dataclasses import dataclass
+
+from armtrack.checks import as_float_tensor, check_rotation_matrix, check_unit_quaternion
+from armtrack.config import STRICT, config_to_dict, load_config
+from armtrack.fileio import atomic_write
 
 __all__ = ["SCHEMA_VERSION", "JointLimitModel", "LimitsConfig", "ModelFileError"]
 
@@ -268,7 +268,7 @@ class JointLimitModel:
         side: Literal["right", "left"] = "right",
         provenance: Mapping[str, Any] | None = None,
     ) -> JointLimitModel:
-        """Shoulder frames from markers (:func:`limits.frames_from_markers`), then :meth:`fit`.
+        """Shoulder frames from markers (:func:`armtrack.limits.frames_from_markers`), then :meth:`fit`.
 
         Dropped frames (missing markers, straight elbow) are counted in ``fit_report["frames"]``.
         """
@@ -306,7 +306,7 @@ class JointLimitModel:
         """Validated unit quaternions ``(..., 4)`` from quaternions or rotation matrices."""
         t = as_float_tensor(q, "q")
         if t.ndim >= 2 and tuple(t.shape[-2:]) == (3, 3):
-            from .rotations import matrix_to_quaternion
+            from armtrack.limits.rotations import matrix_to_quaternion
 
             return matrix_to_quaternion(check_rotation_matrix(t, "q"))
         return check_unit_quaternion(t, "q")
@@ -353,7 +353,7 @@ class JointLimitModel:
         """Level ``(n,)`` and, with ``radius``, the certified inside radius ``(n,)`` (radians) of
         unit quaternions ``flat (n, 4)``, values only, in about 20 small ops.
 
-        The activations ``a_i = W₄ + x·W₀₋₂ + |x|²·W₃`` of :func:`limits.field._tables` only need
+        The activations ``a_i = W₄ + x·W₀₋₂ + |x|²·W₃`` of :func:`armtrack.limits.field._tables` only need
         ``v·(W₀₋₂)`` and ``|x|``: with ``r = q_c⁻¹ ⊗ q = (w, v)`` and ``t = atan(|v| / w)``
         (``±θ/2``, ``θ`` the angle of ``r``, signed like ``w``: the chart's ``w >= 0`` side), the
         rotation-vector chart is ``x = v · 2t / |v|`` with ``|x|² = 4t²``, the vector chart
@@ -855,7 +855,7 @@ class JointLimitModel:
 
 
 def _version() -> str:
-    from . import __version__
+    from armtrack.limits import __version__
 
     return __version__
 

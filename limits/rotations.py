@@ -25,7 +25,7 @@ from __future__ import annotations
 import torch
 from kornia.geometry import conversions as _kc
 
-from ._checks import as_float_tensor, check_finite, check_last_dims
+from armtrack.checks import as_float_tensor, check_finite, check_last_dims
 
 __all__ = [
     "axis_angle_to_quaternion",

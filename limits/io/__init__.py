@@ -2,24 +2,30 @@
 
 Every reader returns :class:`MarkerData`: our marker names (``shoulder``, ``elbow``, ``wrist``;
 optionally ``neck``, ``IJ``, ``PX``, ``C7``, ``T8``) → ``(frames, 3)`` float64 positions in
-millimetres, NaN = missing, ready for :func:`limits.frames_from_markers`.
+millimetres, NaN = missing, ready for :func:`armtrack.limits.frames_from_markers`.
 
 * :func:`read_markers` — any supported file (``.csv``, ``.c3d``, ``.trc``, ``.bvh``), with a
-  marker set (:mod:`limits.io.markerset`) mapping the file's labels to our names;
+  marker set (:mod:`armtrack.limits.io.markerset`) mapping the file's labels to our names;
 * :func:`read_markers_csv` / :func:`write_markers_csv` — our marker CSV contract;
 * :func:`read_poses` / :func:`write_rows_csv` — pose tables for checking a model, result tables.
 """
 
-from .bvh import BvhSkeleton, bvh_forward_kinematics, parse_bvh, read_bvh_markers, read_bvh_points
-from .c3d import read_c3d_points
-from .csv_markers import (
+from armtrack.limits.io.bvh import (
+    BvhSkeleton,
+    bvh_forward_kinematics,
+    parse_bvh,
+    read_bvh_markers,
+    read_bvh_points,
+)
+from armtrack.limits.io.c3d import read_c3d_points
+from armtrack.limits.io.csv_markers import (
     OUR_MARKERS,
     MarkerData,
     MarkerFileError,
     read_markers_csv,
     write_markers_csv,
 )
-from .markerset import (
+from armtrack.limits.io.markerset import (
     BUILTIN_MARKERSETS,
     LabelledPoints,
     MarkerSet,
@@ -27,8 +33,8 @@ from .markerset import (
     load_markerset,
     read_markers,
 )
-from .poses import QUATERNION_HEADER, Poses, read_poses, write_rows_csv
-from .trc import read_trc_points
+from armtrack.limits.io.poses import QUATERNION_HEADER, Poses, read_poses, write_rows_csv
+from armtrack.limits.io.trc import read_trc_points
 
 __all__ = [
     "BUILTIN_MARKERSETS",

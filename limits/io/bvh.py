@@ -28,9 +28,8 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
-
-from .csv_markers import UNIT_TO_MM, MarkerData, MarkerFileError, unit_scale_to_mm
-from .markerset import LabelledPoints, MarkerSet, apply_markerset
+from armtrack.limits.io.csv_markers import UNIT_TO_MM, MarkerData, MarkerFileError, unit_scale_to_mm
+from armtrack.limits.io.markerset import LabelledPoints, MarkerSet, apply_markerset
 
 __all__ = [
     "BvhSkeleton",

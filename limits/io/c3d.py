@@ -12,9 +12,8 @@ import logging
 from pathlib import Path
 
 import numpy as np
-
-from .csv_markers import MarkerFileError, unit_scale_to_mm
-from .markerset import LabelledPoints
+from armtrack.limits.io.csv_markers import MarkerFileError, unit_scale_to_mm
+from armtrack.limits.io.markerset import LabelledPoints
 
 __all__ = ["read_c3d_points"]
 
@@ -39,7 +38,7 @@ def read_c3d_points(path: str | Path, *, units: str | None = None) -> LabelledPo
         units: override ``POINT:UNITS`` (for files that state it wrongly); default: the file's.
 
     Returns:
-        :class:`~limits.io.markerset.LabelledPoints` with ``points`` ``(frames, points, 3)`` in mm,
+        :class:`armtrack.limits.io.markerset.LabelledPoints` with ``points`` ``(frames, points, 3)`` in mm,
         frame numbers counted from the header's first frame.
 
     Raises:

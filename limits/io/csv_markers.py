@@ -27,8 +27,8 @@ from typing import Literal
 import numpy as np
 import torch
 
-from .._checks import as_float_tensor, check_last_dims
-from ..fileio import atomic_write
+from armtrack.checks import as_float_tensor, check_last_dims
+from armtrack.fileio import atomic_write
 
 __all__ = [
     "OUR_MARKERS",

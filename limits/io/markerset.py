@@ -20,7 +20,6 @@ Built-in sets (``limits/data/<name>.yaml``): ``isb``, ``cmu``, ``pose2sim``, ``p
 
 from __future__ import annotations
 
-import importlib.resources
 import logging
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -29,8 +28,14 @@ from typing import Literal
 
 import numpy as np
 import yaml
+from armtrack.limits.io.csv_markers import (
+    OUR_MARKERS,
+    MarkerData,
+    MarkerFileError,
+    read_markers_csv,
+)
 
-from .csv_markers import OUR_MARKERS, MarkerData, MarkerFileError, read_markers_csv
+from armtrack.resources import config_file
 
 __all__ = [
     "BUILTIN_MARKERSETS",
@@ -142,11 +147,7 @@ def load_markerset(
         key = str(markerset)
         if isinstance(markerset, str) and key.lower() in BUILTIN_MARKERSETS:
             name = key.lower()
-            text = (
-                importlib.resources.files("limits")
-                .joinpath("data", f"{name}.yaml")
-                .read_text("utf-8")
-            )
+            text = config_file(f"markersets/{name}.yaml").read_text("utf-8")
         else:
             path = Path(markerset)
             if not path.is_file():
@@ -291,11 +292,11 @@ def read_markers(
         markerset: how the file's labels map to our names (see the module docstring); ``None``:
             CSV keeps its names, other formats must already use our names.
         units: the file's length unit where the file does not say or says wrongly: CSV
-            (default ``"mm"``), BVH (default ``"m"``, see :func:`limits.io.bvh.read_bvh_points`);
+            (default ``"mm"``), BVH (default ``"m"``, see :func:`armtrack.limits.io.bvh.read_bvh_points`);
             for C3D and TRC it overrides the unit in the header.
         joint: BVH only: the shoulder joint (default ``RightShoulder`` / ``LeftShoulder``).
         side: which side's section of the marker set (and BVH default joint) to use. Left arms
-            are not mirrored here: pass the same ``side`` to :func:`limits.frames_from_markers`.
+            are not mirrored here: pass the same ``side`` to :func:`armtrack.limits.frames_from_markers`.
 
     Returns:
         :class:`MarkerData` in millimetres.
@@ -336,13 +337,13 @@ def read_markers(
         )
         return apply_markerset(raw, mset)
     if suffix == ".c3d":
-        from .c3d import read_c3d_points
+        from armtrack.limits.io.c3d import read_c3d_points
 
         return apply_markerset(read_c3d_points(path, units=units), mset)
     if suffix == ".trc":
-        from .trc import read_trc_points
+        from armtrack.limits.io.trc import read_trc_points
 
         return apply_markerset(read_trc_points(path, units=units), mset)
-    from .bvh import read_bvh_markers
+    from armtrack.limits.io.bvh import read_bvh_markers
 
     return read_bvh_markers(path, markerset=mset, units=units or "m", joint=joint, side=side)

@@ -6,7 +6,7 @@ A poses file is either
   model's reference frame); a row with an empty, NaN or infinite cell, or a quaternion that is
   zero or far from unit norm, cannot be evaluated: its quaternion is NaN and its reason says why;
   rows within ``1e-3`` of unit norm are normalised; or
-* any marker file :func:`limits.io.read_markers` accepts (the caller computes shoulder frames).
+* any marker file :func:`armtrack.limits.io.read_markers` accepts (the caller computes shoulder frames).
 """
 
 from __future__ import annotations
@@ -21,10 +21,10 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
+from armtrack.limits.io.csv_markers import MarkerData, MarkerFileError
+from armtrack.limits.io.markerset import read_markers
 
-from ..fileio import atomic_write
-from .csv_markers import MarkerData, MarkerFileError
-from .markerset import read_markers
+from armtrack.fileio import atomic_write
 
 __all__ = ["QUATERNION_HEADER", "Poses", "read_poses", "write_rows_csv"]
 
@@ -134,7 +134,7 @@ def read_poses(
 
     Args:
         path: the file.
-        markerset, units, joint, side: passed to :func:`limits.io.read_markers` for marker files
+        markerset, units, joint, side: passed to :func:`armtrack.limits.io.read_markers` for marker files
             (ignored for a quaternion table).
 
     Returns:
@@ -142,7 +142,7 @@ def read_poses(
 
     Raises:
         MarkerFileError: a quaternion header in another order, a malformed row, or any error of
-            :func:`limits.io.read_markers`.
+            :func:`armtrack.limits.io.read_markers`.
 
     Example:
         >>> import tempfile, pathlib

@@ -24,9 +24,8 @@ import math
 from pathlib import Path
 
 import numpy as np
-
-from .csv_markers import MarkerFileError, unit_scale_to_mm
-from .markerset import LabelledPoints
+from armtrack.limits.io.csv_markers import MarkerFileError, unit_scale_to_mm
+from armtrack.limits.io.markerset import LabelledPoints
 
 __all__ = ["read_trc_points"]
 
@@ -53,7 +52,7 @@ def read_trc_points(path: str | Path, *, units: str | None = None) -> LabelledPo
         units: override the header's ``Units`` (for files that state it wrongly).
 
     Returns:
-        :class:`~limits.io.markerset.LabelledPoints`, ``points`` ``(frames, markers, 3)`` in mm.
+        :class:`armtrack.limits.io.markerset.LabelledPoints`, ``points`` ``(frames, markers, 3)`` in mm.
 
     Raises:
         MarkerFileError: the header lines are not those of a TRC file, a cell is not a number,

@@ -1,17 +1,17 @@
 """Ground truth for joint limits: a synthetic shoulder with a known range of motion.
 
-* :mod:`limits.synth.subject` — :class:`SubjectROM` (the parameters) and
+* :mod:`armtrack.limits.synth.subject` — :class:`SubjectROM` (the parameters) and
   :class:`SyntheticSubject` (membership, swing/twist angles, margins, uniform sampling, nearest
   valid orientation);
-* :mod:`limits.synth.trials` — range-of-motion trials as lab markers (:func:`generate_trials`);
-* :mod:`limits.synth.dataset` — labelled test poses (:func:`generate_test_poses`) and a subject's
+* :mod:`armtrack.limits.synth.trials` — range-of-motion trials as lab markers (:func:`generate_trials`);
+* :mod:`armtrack.limits.synth.dataset` — labelled test poses (:func:`generate_test_poses`) and a subject's
   files on disk (:func:`write_synthetic_subject`, :func:`load_synthetic_subject`).
 
 Quaternions are (w, x, y, z), real part first, shape ``(..., 4)``, in the ISB thorax frame of
-:mod:`limits.frames`; angles are in degrees unless a name ends in ``_rad``.
+:mod:`armtrack.limits.frames`; angles are in degrees unless a name ends in ``_rad``.
 """
 
-from .dataset import (
+from armtrack.limits.synth.dataset import (
     SET_NAMES,
     SyntheticSubjectFiles,
     TestPoses,
@@ -19,8 +19,13 @@ from .dataset import (
     load_synthetic_subject,
     write_synthetic_subject,
 )
-from .subject import SubjectROM, SyntheticSubject, compose_swing_twist, decompose_swing_twist
-from .trials import THORAX_MARKER_POSITIONS_MM, Trials, generate_trials
+from armtrack.limits.synth.subject import (
+    SubjectROM,
+    SyntheticSubject,
+    compose_swing_twist,
+    decompose_swing_twist,
+)
+from armtrack.limits.synth.trials import THORAX_MARKER_POSITIONS_MM, Trials, generate_trials
 
 __all__ = [
     "SET_NAMES",

@@ -23,12 +23,12 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from armtrack.limits.rotations import canonical_quaternion, quaternion_multiply, random_quaternion
+from armtrack.limits.synth.subject import SubjectROM, SyntheticSubject
+from armtrack.limits.synth.trials import MARKER_ORDER, PART_FRACTIONS, generate_trials
 
-from ..config import load_config, save_config
-from ..fileio import atomic_write
-from ..rotations import canonical_quaternion, quaternion_multiply, random_quaternion
-from .subject import SubjectROM, SyntheticSubject
-from .trials import MARKER_ORDER, PART_FRACTIONS, generate_trials
+from armtrack.config import load_config, save_config
+from armtrack.fileio import atomic_write
 
 __all__ = [
     "SET_NAMES",
@@ -219,7 +219,7 @@ def write_synthetic_subject(
     Returns:
         ``out_dir`` as a :class:`~pathlib.Path`.
     """
-    from ..io import write_markers_csv
+    from armtrack.limits.io import write_markers_csv
 
     rom = SubjectROM() if rom is None else rom
     out = Path(out_dir)
@@ -283,7 +283,7 @@ class SyntheticSubjectFiles:
     Attributes:
         subject: the ground truth, rebuilt from ``subject.yaml``.
         test_poses: the labelled test poses.
-        trials_csv: path of the marker CSV (read it with :func:`limits.io.read_markers_csv`).
+        trials_csv: path of the marker CSV (read it with :func:`armtrack.limits.io.read_markers_csv`).
         truth: the arrays of ``trials_truth.npz`` (numpy).
         directory: the folder.
     """

@@ -1,6 +1,6 @@
 """The synthetic right shoulder: a known range of motion in swing/twist terms.
 
-Conventions (those of :mod:`limits.frames`): the reference is the ISB thorax frame (X forward,
+Conventions (those of :mod:`armtrack.limits.frames`): the reference is the ISB thorax frame (X forward,
 Y up, Z right); ``R`` is the shoulder frame in the thorax (columns ``a1`` upper arm
 shoulder → elbow, ``a2`` elbow hinge axis, ``a3 = a1 × a2``); quaternions are (w, x, y, z),
 real part first, shape ``(..., 4)``; angles are in degrees unless a name ends in ``_rad``.
@@ -44,13 +44,8 @@ from collections.abc import Callable
 
 import numpy as np
 import torch
-from pydantic import model_validator
-from pydantic.dataclasses import dataclass
-
-from .._checks import as_float_tensor, check_unit_quaternion, flatten_batch
-from ..config import STRICT
-from ..frames import REST_ROTATION
-from ..rotations import (
+from armtrack.limits.frames import REST_ROTATION
+from armtrack.limits.rotations import (
     canonical_quaternion,
     geodesic_angle,
     matrix_to_quaternion,
@@ -59,6 +54,11 @@ from ..rotations import (
     quaternion_multiply,
     random_quaternion,
 )
+from pydantic import model_validator
+from pydantic.dataclasses import dataclass
+
+from armtrack.checks import as_float_tensor, check_unit_quaternion, flatten_batch
+from armtrack.config import STRICT
 
 __all__ = [
     "SubjectROM",
@@ -111,7 +111,7 @@ def _quadratic_in_cos(side: float, mid: float, top: float) -> tuple[float, float
 
 @dataclass(config=STRICT)
 class SubjectROM:
-    """Range of motion of a synthetic right shoulder, in degrees (see :mod:`limits.synth.subject`).
+    """Range of motion of a synthetic right shoulder, in degrees (see :mod:`armtrack.limits.synth.subject`).
 
     Example:
         >>> rom = SubjectROM()
@@ -405,7 +405,7 @@ class SyntheticSubject:
     def sample_valid(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
         """``n`` valid orientations ``(n, 4)`` float64, uniform over the valid set (Haar measure).
 
-        Rejection sampling from :func:`limits.rotations.random_quaternion`.
+        Rejection sampling from :func:`armtrack.limits.rotations.random_quaternion`.
         """
         if not isinstance(n, int) or n < 0:
             raise ValueError(f"n: expected a non-negative integer, got {n!r}")

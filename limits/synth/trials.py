@@ -1,4 +1,4 @@
-"""Range-of-motion trials of a :class:`~limits.synth.subject.SyntheticSubject`, as lab markers.
+"""Range-of-motion trials of a :class:`armtrack.limits.synth.subject.SyntheticSubject`, as lab markers.
 
 What a lab records, in three parts (fractions of ``n_frames``):
 
@@ -19,10 +19,10 @@ nearly straight elbow (5°–12°, so the twist is undefined and the fitter must
 
 Markers are in millimetres in a lab frame with Z up. In thorax coordinates (ISB: X forward,
 Y up, Z right, origin IJ) they sit at ``IJ (0, 0, 0)``, ``C7 (−120, 0, 0)``, ``PX (10, −200, 0)``,
-``T8 (−130, −200, 0)`` (so :func:`limits.frames.thorax_frame` gives exactly the thorax axes),
+``T8 (−130, −200, 0)`` (so :func:`armtrack.limits.frames.thorax_frame` gives exactly the thorax axes),
 ``neck (−60, 60, 0)``, ``shoulder`` (glenohumeral centre) ``(−20, −40, 180)``;
 ``elbow = shoulder + L_upper · a1`` and ``wrist = elbow + L_fore · R (cos β, 0, −sin β)``
-(the forearm convention of :mod:`limits.frames`). The thorax stands in the lab turned 25° about
+(the forearm convention of :mod:`armtrack.limits.frames`). The thorax stands in the lab turned 25° about
 the vertical and sways gently (±3°, ±15 mm), so the ISB reference matters.
 """
 
@@ -33,9 +33,13 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
-
-from ..rotations import canonical_quaternion, geodesic_angle, quaternion_to_matrix, slerp
-from .subject import SyntheticSubject, compose_swing_twist
+from armtrack.limits.rotations import (
+    canonical_quaternion,
+    geodesic_angle,
+    quaternion_to_matrix,
+    slerp,
+)
+from armtrack.limits.synth.subject import SyntheticSubject, compose_swing_twist
 
 __all__ = ["THORAX_MARKER_POSITIONS_MM", "Trials", "generate_trials"]
 

@@ -4,9 +4,8 @@ from __future__ import annotations
 
 import pytest
 import torch
-
-from limits import JointLimitModel
-from limits.synth import SyntheticSubject
+from armtrack.limits import JointLimitModel
+from armtrack.limits.synth import SyntheticSubject
 
 #: A short guided fit (no refinement): seconds instead of the default's ~20 s, same code paths.
 FAST = {"guided": {"steps": 60, "refine_rounds": 0}}

@@ -10,8 +10,7 @@ import sys
 
 import pytest
 
-import limits
-import limits.io
+from armtrack import limits
 
 PUBLIC = {
     "REST_ROTATION",
@@ -65,7 +64,7 @@ PUBLIC_IO = {
 
 # The modules this suite owns the tests of, with their literal __all__.
 MODULE_ALL = {
-    "limits.rotations": {
+    "armtrack.limits.rotations": {
         "axis_angle_to_quaternion",
         "canonical_quaternion",
         "geodesic_angle",
@@ -81,7 +80,7 @@ MODULE_ALL = {
         "sign_consistent",
         "slerp",
     },
-    "limits._checks": {
+    "armtrack.checks": {
         "as_float_tensor",
         "check_finite",
         "check_last_dims",
@@ -89,7 +88,7 @@ MODULE_ALL = {
         "check_unit_quaternion",
         "flatten_batch",
     },
-    "limits.frames": {
+    "armtrack.limits.frames": {
         "REST_ROTATION",
         "THORAX_MARKERS",
         "ShoulderFrames",
@@ -97,12 +96,14 @@ MODULE_ALL = {
         "mirror_markers",
         "thorax_frame",
     },
-    "limits.chart": {"CHARTS", "Chart"},
+    "armtrack.limits.chart": {"CHARTS", "Chart"},
 }
 
 
 @pytest.mark.parametrize(
-    ("module", "public"), [(limits, PUBLIC), (limits.io, PUBLIC_IO)], ids=["limits", "limits.io"]
+    ("module", "public"),
+    [(limits, PUBLIC), (limits.io, PUBLIC_IO)],
+    ids=["limits", "armtrack.limits.io"],
 )
 def test_public_names_do_not_disappear(module: object, public: set[str]) -> None:
     exported = set(module.__all__)  # type: ignore[attr-defined]
@@ -121,9 +122,9 @@ def test_module_all(name: str) -> None:
 
 
 def test_reexports_are_the_same_objects() -> None:
-    from limits import frames, rotations
+    from armtrack.limits import frames, rotations
 
-    for n in MODULE_ALL["limits.rotations"]:
+    for n in MODULE_ALL["armtrack.limits.rotations"]:
         assert getattr(limits, n) is getattr(rotations, n), n
     for n in ("REST_ROTATION", "ShoulderFrames", "frames_from_markers", "thorax_frame"):
         assert getattr(limits, n) is getattr(frames, n), n
@@ -132,7 +133,7 @@ def test_reexports_are_the_same_objects() -> None:
 def test_convention_stated_in_docstrings() -> None:
     """The quaternion order is written down where quaternions come and go."""
     assert "(w, x, y, z)" in (limits.__doc__ or "")
-    from limits import rotations
+    from armtrack.limits import rotations
 
     assert "(w, x, y, z)" in (rotations.__doc__ or "")
     for n in (
@@ -146,10 +147,10 @@ def test_convention_stated_in_docstrings() -> None:
 
 def test_limits_never_imports_tracker() -> None:
     code = (
-        "import sys, pkgutil, importlib, limits, limits.io\n"
-        "for m in ('limits.rotations', 'limits._checks', 'limits.frames', 'limits.chart', 'limits.io'):\n"
+        "import sys, pkgutil, importlib, armtrack.limits, armtrack.limits.io\n"
+        "for m in ('armtrack.limits.rotations', 'armtrack.checks', 'armtrack.limits.frames', 'armtrack.limits.chart', 'armtrack.limits.io'):\n"
         "    importlib.import_module(m)\n"
-        "bad = sorted(m for m in sys.modules if m == 'tracker' or m.startswith('tracker.'))\n"
+        "bad = sorted(m for m in sys.modules if m.startswith('armtrack.tracker'))\n"
         "print(','.join(bad))\n"
         "sys.exit(1 if bad else 0)\n"
     )
@@ -159,7 +160,7 @@ def test_limits_never_imports_tracker() -> None:
     )
 
 
-@pytest.mark.parametrize("name", ["limits", *sorted(MODULE_ALL)])
+@pytest.mark.parametrize("name", ["armtrack.limits", *sorted(MODULE_ALL)])
 def test_doctests_pass(name: str) -> None:
     """The examples in the docstrings run (also collected by ``pytest limits --doctest-modules``)."""
     mod = importlib.import_module(name)
@@ -168,5 +169,5 @@ def test_doctests_pass(name: str) -> None:
         mod, optionflags=flags, extraglobs={"torch": importlib.import_module("torch")}
     )
     assert res.failed == 0, f"{name}: {res.failed} of {res.attempted} doctest examples failed"
-    if name in ("limits.rotations", "limits._checks", "limits.frames"):
+    if name in ("armtrack.limits.rotations", "armtrack.checks", "armtrack.limits.frames"):
         assert res.attempted > 0, f"{name} lost its doctest examples"

@@ -5,11 +5,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-
-from limits.baselines import EulerBox, NearestNeighbourField, SwingTwistCone, _circular_interval
-from limits.frames import frames_from_markers
-from limits.rotations import geodesic_angle, random_quaternion
-from limits.synth import SyntheticSubject, generate_trials
+from armtrack.limits.baselines import (
+    EulerBox,
+    NearestNeighbourField,
+    SwingTwistCone,
+    _circular_interval,
+)
+from armtrack.limits.frames import frames_from_markers
+from armtrack.limits.rotations import geodesic_angle, random_quaternion
+from armtrack.limits.synth import SyntheticSubject, generate_trials
 
 MODELS = [EulerBox, SwingTwistCone, NearestNeighbourField]
 
@@ -61,7 +65,7 @@ def test_euler_angles_round_trip() -> None:
 
 def test_convention_euler_box_angles() -> None:
     """Z-X-Y: arm hanging = (0, 0, 0); flexion > 0 moves the arm forward."""
-    from limits.synth import compose_swing_twist
+    from armtrack.limits.synth import compose_swing_twist
 
     rest = compose_swing_twist(torch.tensor(0.0), torch.tensor(0.0), torch.tensor(0.0))
     assert torch.allclose(EulerBox.angles_deg(rest), torch.zeros(3, dtype=torch.float64), atol=1e-9)

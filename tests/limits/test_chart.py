@@ -1,4 +1,4 @@
-"""``limits.chart``: the centred 3-D charts ("rotvec", "vector") the quaternion field lives in."""
+"""``armtrack.limits.chart``: the centred 3-D charts ("rotvec", "vector") the quaternion field lives in."""
 
 from __future__ import annotations
 
@@ -7,17 +7,16 @@ import math
 import numpy as np
 import pytest
 import torch
-from hypothesis import given
-from hypothesis import strategies as st
-
-from limits.chart import CHARTS, Chart
-from limits.rotations import (
+from armtrack.limits.chart import CHARTS, Chart
+from armtrack.limits.rotations import (
     axis_angle_to_quaternion,
     canonical_quaternion,
     geodesic_angle,
     quaternion_multiply,
     random_quaternion,
 )
+from hypothesis import given
+from hypothesis import strategies as st
 
 F64 = torch.float64
 

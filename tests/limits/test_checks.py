@@ -1,4 +1,4 @@
-"""``limits._checks``: every error path of the shared input checker, and ``flatten_batch``."""
+"""``armtrack.checks``: every error path of the shared input checker, and ``flatten_batch``."""
 
 from __future__ import annotations
 
@@ -8,11 +8,12 @@ import re
 import numpy as np
 import pytest
 import torch
+from armtrack import checks as _checks
+from armtrack.limits.rotations import matrix_to_quaternion, quaternion_multiply, random_quaternion
 from hypothesis import given
 from hypothesis import strategies as st
 
-from limits import _checks
-from limits._checks import (
+from armtrack.checks import (
     as_float_tensor,
     check_finite,
     check_last_dims,
@@ -20,7 +21,6 @@ from limits._checks import (
     check_unit_quaternion,
     flatten_batch,
 )
-from limits.rotations import matrix_to_quaternion, quaternion_multiply, random_quaternion
 
 # ---------------------------------------------------------------- as_float_tensor
 
@@ -165,7 +165,7 @@ def test_check_unit_quaternion_other_errors(bad: torch.Tensor, err: type, patter
 
 
 def test_check_rotation_matrix_accepts(dtype: torch.dtype) -> None:
-    from limits.rotations import quaternion_to_matrix
+    from armtrack.limits.rotations import quaternion_to_matrix
 
     m = quaternion_to_matrix(
         random_quaternion(3, 4, 5, generator=torch.Generator().manual_seed(3), dtype=dtype)

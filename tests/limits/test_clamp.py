@@ -13,15 +13,14 @@ from pathlib import Path
 
 import pytest
 import torch
-
-from limits import (
+from armtrack.limits import (
     JointLimitModel,
     ModelFileError,
     geodesic_angle,
     quaternion_to_matrix,
     random_quaternion,
 )
-from limits.synth import SyntheticSubject, generate_test_poses
+from armtrack.limits.synth import SyntheticSubject, generate_test_poses
 
 FAST = {"guided": {"steps": 60, "refine_rounds": 0}}
 METHODS = ["samples", "gradient"]

@@ -6,9 +6,8 @@ import math
 
 import pytest
 import torch
-
-from limits.evaluate import METRICS, LimitLike, evaluate, format_table
-from limits.synth import SyntheticSubject, generate_test_poses, write_synthetic_subject
+from armtrack.limits.evaluate import METRICS, LimitLike, evaluate, format_table
+from armtrack.limits.synth import SyntheticSubject, generate_test_poses, write_synthetic_subject
 
 
 class AcceptAll:

@@ -1,7 +1,7 @@
 """The fused, unchecked fast path of the field and the penalty against the plain reference maths.
 
 The reference is written here from the definitions (activations ``k (1 − |x − c_i|² / e_i²)``,
-``torch.logsumexp``, :meth:`limits.chart.Chart.to_chart`), so a wrong fused product, a wrong
+``torch.logsumexp``, :meth:`armtrack.limits.chart.Chart.to_chart`), so a wrong fused product, a wrong
 gradient or a wrong cached chart matrix fails these tests.
 """
 
@@ -11,10 +11,9 @@ import math
 
 import pytest
 import torch
-
-from limits import JointLimitModel, random_quaternion
-from limits.chart import Chart
-from limits.field import _FAST_CHUNK, BlobField, blob_level, blob_level_and_grad
+from armtrack.limits import JointLimitModel, random_quaternion
+from armtrack.limits.chart import Chart
+from armtrack.limits.field import _FAST_CHUNK, BlobField, blob_level, blob_level_and_grad
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,4 @@
-"""``limits.frames``: shoulder frames from markers, against markers synthesised from known rotations.
+"""``armtrack.limits.frames``: shoulder frames from markers, against markers synthesised from known rotations.
 
 The synthetic arm follows the module docstring's convention: in the shoulder frame ``R`` (columns
 ``a1, a2, a3``, expressed in ISB thorax axes X forward, Y up, Z right) the upper arm is ``+x`` and
@@ -14,10 +14,7 @@ import math
 import numpy as np
 import pytest
 import torch
-from hypothesis import given
-from hypothesis import strategies as st
-
-from limits.frames import (
+from armtrack.limits.frames import (
     REST_ROTATION,
     THORAX_MARKERS,
     ShoulderFrames,
@@ -25,7 +22,9 @@ from limits.frames import (
     mirror_markers,
     thorax_frame,
 )
-from limits.rotations import matrix_to_quaternion, quaternion_to_matrix, random_quaternion
+from armtrack.limits.rotations import matrix_to_quaternion, quaternion_to_matrix, random_quaternion
+from hypothesis import given
+from hypothesis import strategies as st
 
 F64 = torch.float64
 THORAX = {

@@ -1,6 +1,6 @@
 """The fused quaternion → level pass and the certified inside radius.
 
-The level reference is written from the definitions (:meth:`limits.chart.Chart.to_chart`, then
+The level reference is written from the definitions (:meth:`armtrack.limits.chart.Chart.to_chart`, then
 activations ``k (1 − |x − c_i|² / e_i²)`` and ``torch.logsumexp``). The radius is checked for what
 it promises: every orientation within it of a pose is inside the model — probed by rotations of
 exactly the radius and less, on both sides, both charts, float32 and float64, ``iso ≠ 1``.
@@ -12,19 +12,18 @@ import math
 
 import pytest
 import torch
-from hypothesis import given, settings
-from hypothesis import strategies as st
-
-from limits import JointLimitModel, random_quaternion
-from limits.chart import Chart
-from limits.field import _FAST_CHUNK, BlobField
-from limits.rotations import (
+from armtrack.limits import JointLimitModel, random_quaternion
+from armtrack.limits.chart import Chart
+from armtrack.limits.field import _FAST_CHUNK, BlobField
+from armtrack.limits.rotations import (
     axis_angle_to_quaternion,
     geodesic_angle,
     quaternion_multiply,
     quaternion_to_matrix,
 )
-from limits.synth import SyntheticSubject
+from armtrack.limits.synth import SyntheticSubject
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 
 @pytest.fixture(scope="module")

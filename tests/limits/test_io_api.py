@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import limits.io
+from armtrack import limits
 
 PUBLIC = {
     "BUILTIN_MARKERSETS",
@@ -41,7 +41,7 @@ def test_marker_file_error_is_value_error() -> None:
 
 
 def test_our_markers_match_frames() -> None:
-    from limits import frames
+    from armtrack.limits import frames
 
     assert limits.io.OUR_MARKERS[:3] == frames.REQUIRED_MARKERS
     assert set(frames.THORAX_MARKERS) <= set(limits.io.OUR_MARKERS)

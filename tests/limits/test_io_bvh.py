@@ -7,8 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from limits.io import (
+from armtrack.limits.io import (
     MarkerFileError,
     bvh_forward_kinematics,
     parse_bvh,
@@ -97,7 +96,7 @@ def test_markerset_on_joint_names() -> None:
 
 
 def test_unit_warning(caplog: pytest.LogCaptureFixture) -> None:
-    with caplog.at_level(logging.WARNING, logger="limits.io.bvh"):
+    with caplog.at_level(logging.WARNING, logger="armtrack.limits.io.bvh"):
         read_markers(TINY, units="mm")
     assert "not human-sized" in caplog.text and "'m'" in caplog.text
 

@@ -6,8 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from limits.io import MarkerFileError, read_c3d_points, read_markers
+from armtrack.limits.io import MarkerFileError, read_c3d_points, read_markers
 
 ezc3d = pytest.importorskip("ezc3d")
 

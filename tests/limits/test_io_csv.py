@@ -6,11 +6,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from armtrack.limits.io import (
+    MarkerData,
+    MarkerFileError,
+    read_markers,
+    read_markers_csv,
+    write_markers_csv,
+)
 from hypothesis import given
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
-
-from limits.io import MarkerData, MarkerFileError, read_markers, read_markers_csv, write_markers_csv
 
 
 def _arm(n: int, seed: int = 0) -> dict[str, np.ndarray]:

@@ -6,8 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from limits.io import (
+from armtrack.limits.io import (
     BUILTIN_MARKERSETS,
     LabelledPoints,
     MarkerFileError,

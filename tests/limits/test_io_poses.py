@@ -7,8 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-
-from limits.io import MarkerFileError, read_poses, write_markers_csv, write_rows_csv
+from armtrack.limits.io import MarkerFileError, read_poses, write_markers_csv, write_rows_csv
 
 
 def test_convention_quaternion_table_wxyz(tmp_path: Path) -> None:

@@ -8,9 +8,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from limits import frames_from_markers
-from limits.io import MarkerData, MarkerFileError, read_markers
+from armtrack.limits import frames_from_markers
+from armtrack.limits.io import MarkerData, MarkerFileError, read_markers
 
 CASES = {
     # id: (file, read_markers kwargs, frames, rate_hz, source_units, reference)
@@ -92,7 +91,7 @@ def test_pyomeca_c3d_drops_missing_wrist(realdata: Path) -> None:
 def test_pyomeca_trc_header_mismatch_is_logged(
     realdata: Path, caplog: pytest.LogCaptureFixture
 ) -> None:
-    with caplog.at_level(logging.WARNING, logger="limits.io.trc"):
+    with caplog.at_level(logging.WARNING, logger="armtrack.limits.io.trc"):
         read_markers(realdata / "pyomeca/markers.trc", markerset="pyomeca")
     assert "NumFrames says 652 but the file has 93 data rows" in caplog.text
 
@@ -100,8 +99,7 @@ def test_pyomeca_trc_header_mismatch_is_logged(
 def test_cmu_shoulders_on_their_sides(realdata: Path) -> None:
     """In the ISB thorax frame (Z right) the right acromion is at +Z and the left at −Z."""
     import torch
-
-    from limits import thorax_frame
+    from armtrack.limits import thorax_frame
 
     for side, sign in (("right", 1.0), ("left", -1.0)):
         m = read_markers(realdata / "cmu_c3d/cmu_02_05.c3d", markerset="cmu", side=side).markers
@@ -119,7 +117,7 @@ def test_real_c3d_without_markerset_lists_labels(realdata: Path) -> None:
 
 def test_cmu_bvh_default_units_warn(realdata: Path, caplog: pytest.LogCaptureFixture) -> None:
     """The CMU BVH is in the ASF unit (1/0.45 inch), not metres: the default warns and says so."""
-    with caplog.at_level(logging.WARNING, logger="limits.io.bvh"):
+    with caplog.at_level(logging.WARNING, logger="armtrack.limits.io.bvh"):
         d = read_markers(realdata / "cmu_bvh/131_01.bvh", joint="RightShoulder")
     assert "probably in 'cmu'" in caplog.text
     assert _median_length(d, "shoulder", "elbow") > 4000.0

@@ -6,8 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from limits.io import MarkerFileError, read_markers, read_trc_points
+from armtrack.limits.io import MarkerFileError, read_markers, read_trc_points
 
 TINY = Path(__file__).resolve().parents[1] / "data" / "io" / "tiny.trc"
 ISB_LIKE = {"shoulder": "GH", "elbow": ["LE", "ME"], "wrist": "ME"}

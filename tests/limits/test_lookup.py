@@ -13,10 +13,9 @@ import math
 
 import pytest
 import torch
-
-from limits import JointLimitModel, random_quaternion
-from limits.lookup import INSIDE, OUTSIDE, UNCERTAIN, LookupGrid
-from limits.model import _LOOKUP_MIN_BATCH
+from armtrack.limits import JointLimitModel, random_quaternion
+from armtrack.limits.lookup import INSIDE, OUTSIDE, UNCERTAIN, LookupGrid
+from armtrack.limits.model import _LOOKUP_MIN_BATCH
 
 
 @pytest.fixture(scope="module")

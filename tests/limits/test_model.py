@@ -12,10 +12,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from hypothesis import given, settings
-from hypothesis import strategies as st
-
-from limits import (
+from armtrack.limits import (
     JointLimitModel,
     ModelFileError,
     axis_angle_to_quaternion,
@@ -24,7 +21,9 @@ from limits import (
     quaternion_to_matrix,
     random_quaternion,
 )
-from limits.synth import SyntheticSubject
+from armtrack.limits.synth import SyntheticSubject
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 FAST = {"guided": {"steps": 60, "refine_rounds": 0}}
 
@@ -289,7 +288,7 @@ def test_bad_model_files(model: JointLimitModel, tmp_path: Path, case: str, need
 def test_save_is_atomic(
     model: JointLimitModel, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    import limits.model as lm
+    import armtrack.limits.model as lm
 
     p = tmp_path / "m.json"
     model.save(p)

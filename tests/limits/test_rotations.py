@@ -1,4 +1,4 @@
-"""Property tests for ``limits.rotations``: round trips, the double cover, conventions, sampling.
+"""Property tests for ``armtrack.limits.rotations``: round trips, the double cover, conventions, sampling.
 
 Quaternions are (w, x, y, z), real part first. scipy (``scalar_first=True``) is the independent
 reference for the conventions; the paper's eqs. (1–2) are the naive reference for
@@ -12,12 +12,7 @@ import math
 import numpy as np
 import pytest
 import torch
-from hypothesis import given, settings
-from hypothesis import strategies as st
-from scipy import stats
-from scipy.spatial.transform import Rotation
-
-from limits.rotations import (
+from armtrack.limits.rotations import (
     axis_angle_to_quaternion,
     canonical_quaternion,
     geodesic_angle,
@@ -33,6 +28,10 @@ from limits.rotations import (
     sign_consistent,
     slerp,
 )
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy import stats
+from scipy.spatial.transform import Rotation
 
 F64 = torch.float64
 SHAPES = [(), (5,), (3, 4, 5)]

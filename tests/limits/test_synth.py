@@ -7,18 +7,14 @@ import math
 import numpy as np
 import pytest
 import torch
-from hypothesis import given
-from hypothesis import strategies as st
-
-from limits.config import ConfigError, load_config, save_config
-from limits.frames import REST_ROTATION, frames_from_markers, thorax_frame
-from limits.rotations import (
+from armtrack.limits.frames import REST_ROTATION, frames_from_markers, thorax_frame
+from armtrack.limits.rotations import (
     geodesic_angle,
     quaternion_multiply,
     quaternion_to_matrix,
     random_quaternion,
 )
-from limits.synth import (
+from armtrack.limits.synth import (
     THORAX_MARKER_POSITIONS_MM,
     SubjectROM,
     SyntheticSubject,
@@ -29,7 +25,11 @@ from limits.synth import (
     load_synthetic_subject,
     write_synthetic_subject,
 )
-from limits.synth.trials import FOREARM_MM, UPPER_ARM_MM
+from armtrack.limits.synth.trials import FOREARM_MM, UPPER_ARM_MM
+from hypothesis import given
+from hypothesis import strategies as st
+
+from armtrack.config import ConfigError, load_config, save_config
 
 REPO_CONFIG = "configs/subjects/default.yaml"
 
@@ -336,7 +336,7 @@ def test_write_and_load_subject_deterministic(tmp_path) -> None:
     loaded = load_synthetic_subject(a)
     assert loaded.subject.rom == SubjectROM()
     assert len(loaded.test_poses) == 620
-    from limits.io import read_markers_csv
+    from armtrack.limits.io import read_markers_csv
 
     md = read_markers_csv(loaded.trials_csv)
     f = frames_from_markers(md.markers)
@@ -349,7 +349,9 @@ def test_write_and_load_subject_deterministic(tmp_path) -> None:
         load_synthetic_subject(tmp_path / "missing")
 
 
-@pytest.mark.parametrize("module", ["limits.synth", "limits.baselines", "limits.evaluate"])
+@pytest.mark.parametrize(
+    "module", ["armtrack.limits.synth", "armtrack.limits.baselines", "armtrack.limits.evaluate"]
+)
 def test_public_names_exist(module: str) -> None:
     import importlib
 

@@ -6,8 +6,7 @@ from pathlib import Path
 
 import pytest
 import torch
-
-from tracker.body import ArmBody
+from armtrack.tracker.fitting.body import ArmBody
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -26,7 +25,7 @@ def random_rotation(
     *shape: int, generator: torch.Generator, dtype: torch.dtype = torch.float64
 ) -> torch.Tensor:
     """Uniform random rotation matrices ``(*shape, 3, 3)``."""
-    from limits.rotations import quaternion_to_matrix, random_quaternion
+    from armtrack.limits.rotations import quaternion_to_matrix, random_quaternion
 
     return quaternion_to_matrix(random_quaternion(*shape, generator=generator, dtype=dtype))
 

@@ -19,12 +19,17 @@ from pathlib import Path
 
 import pytest
 import yaml
+from armtrack.tracker.experiments import batch as batch_mod
+from armtrack.cli import app
+from armtrack.tracker.experiments.batch import (
+    BatchError,
+    read_result,
+    run_batch,
+    task_state,
+    write_summary,
+)
+from armtrack.tracker.experiments.experiment import load_experiment, plan_experiment
 from typer.testing import CliRunner
-
-from tracker import batch as batch_mod
-from tracker.batch import BatchError, read_result, run_batch, task_state, write_summary
-from tracker.cli import app
-from tracker.experiment import load_experiment, plan_experiment
 
 REPO = Path(__file__).resolve().parents[2]
 INVERTED = REPO / "sample_scenes" / "inverted_arm"

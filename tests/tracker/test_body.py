@@ -7,11 +7,11 @@ import math
 import numpy as np
 import pytest
 import torch
+from armtrack.limits.frames import REST_ROTATION
+from armtrack.tracker.fitting.body import PART_IDS, ArmBody, body_primitives, load_body
+from armtrack.tracker.fitting.kinematics import forward_kinematics_matrix
 
-from limits.config import ConfigError
-from limits.frames import REST_ROTATION
-from tracker.body import PART_IDS, ArmBody, body_primitives, load_body
-from tracker.kinematics import forward_kinematics_matrix
+from armtrack.config import ConfigError
 
 from .conftest import random_rigid
 
@@ -49,7 +49,7 @@ def posed(body):
 
 
 def test_primitives_follow_the_pose(body, posed) -> None:
-    pytest.importorskip("tracker.render")
+    pytest.importorskip("armtrack.tracker.synthetic.render")
     prims = {p.name: p for p in body_primitives(posed, body)}
     assert {p.part_id for p in prims.values()} == {
         PART_IDS[k] for k in ("torso", "upper_arm", "forearm", "hand")
@@ -78,7 +78,7 @@ def test_primitives_follow_the_pose(body, posed) -> None:
 
 
 def test_primitives_without_head(body, posed) -> None:
-    pytest.importorskip("tracker.render")
+    pytest.importorskip("armtrack.tracker.synthetic.render")
     headless = load_body({"head": None})
     names = [p.name for p in body_primitives(posed, headless)]
     assert "head" not in names and "neck" not in names and "torso" in names

@@ -8,10 +8,8 @@ import cv2
 import numpy as np
 import pytest
 import torch
-
-from limits.config import ConfigError
-from tracker import cameras as cams_mod
-from tracker.cameras import (
+from armtrack.tracker.sensing import cameras as cams_mod
+from armtrack.tracker.sensing.cameras import (
     CalibrationError,
     Camera,
     Rig,
@@ -19,6 +17,8 @@ from tracker.cameras import (
     read_calibration,
     write_calibration,
 )
+
+from armtrack.config import ConfigError
 
 REPO = Path(__file__).resolve().parents[2]
 TINY = REPO / "configs" / "rigs" / "tiny.yaml"

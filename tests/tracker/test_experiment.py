@@ -7,9 +7,13 @@ from pathlib import Path
 
 import pytest
 import yaml
+from armtrack.tracker.experiments.experiment import (
+    load_experiment,
+    parse_frame_range,
+    plan_experiment,
+)
 
-from limits.config import ConfigError
-from tracker.experiment import load_experiment, parse_frame_range, plan_experiment
+from armtrack.config import ConfigError
 
 REPO = Path(__file__).resolve().parents[2]
 INVERTED = str(REPO / "sample_scenes" / "inverted_arm")

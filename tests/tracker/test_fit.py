@@ -1,6 +1,6 @@
 """The per-frame arm fit: surface distances, the twin ambiguity, the priors, statuses.
 
-Clouds are sampled from the true body surface (:func:`tracker.track.synthetic_arm_cloud`), so
+Clouds are sampled from the true body surface (:func:`armtrack.tracker.fitting.sequence.synthetic_arm_cloud`), so
 these tests need no stereo. The joint-limit model is a short fit of the default synthetic subject,
 cached in pytest's cache folder (keyed by the limits sources), see :func:`limits_model_path`.
 """
@@ -14,12 +14,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-
-from limits.config import ConfigError, load_config
-from limits.rotations import axis_angle_to_quaternion, quaternion_multiply
-from limits.synth import compose_swing_twist
-from tracker.body import ArmBody
-from tracker.fit import (
+from armtrack.limits.rotations import axis_angle_to_quaternion, quaternion_multiply
+from armtrack.limits.synth import compose_swing_twist
+from armtrack.tracker.fitting.arm_fit import (
     ArmObjective,
     FitConfig,
     ShoulderPrior,
@@ -31,8 +28,11 @@ from tracker.fit import (
     select_arm_points,
     surface_distance,
 )
-from tracker.kinematics import forward_kinematics
-from tracker.track import synthetic_arm_cloud, twist_deg
+from armtrack.tracker.fitting.body import ArmBody
+from armtrack.tracker.fitting.kinematics import forward_kinematics
+from armtrack.tracker.fitting.sequence import synthetic_arm_cloud, twist_deg
+
+from armtrack.config import ConfigError, load_config
 
 REPO = Path(__file__).resolve().parents[2]
 #: The inverted-arm scene's torso pose (truth.json, every frame).
@@ -53,9 +53,9 @@ def _limits_key() -> str:
 
 def limits_model_path(cache_dir: Path) -> Path:
     """A model of the default synthetic subject (short fit), made once per limits/ version."""
-    from limits.io import read_markers_csv
-    from limits.model import JointLimitModel
-    from limits.synth import write_synthetic_subject
+    from armtrack.limits.io import read_markers_csv
+    from armtrack.limits.model import JointLimitModel
+    from armtrack.limits.synth import write_synthetic_subject
 
     path = cache_dir / f"shoulder_{_limits_key()}.json"
     if not path.is_file():
@@ -84,7 +84,7 @@ def model_cache_dir(
 
 @pytest.fixture(scope="module")
 def model(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory):  # type: ignore[no-untyped-def]
-    from limits.model import JointLimitModel
+    from armtrack.limits.model import JointLimitModel
 
     path = limits_model_path(model_cache_dir(request, tmp_path_factory))
     return JointLimitModel.load(path, side="right")
@@ -142,7 +142,7 @@ def test_half_turned_solution_fits_the_same_points(body: ArmBody, hand: str) -> 
 
 def test_lean_shoulder_prior_is_model_penalty(model) -> None:  # type: ignore[no-untyped-def]
     """The fit's prior (the library's unchecked fast path) answers like the checked penalty."""
-    from limits.rotations import random_quaternion
+    from armtrack.limits.rotations import random_quaternion
 
     q = random_quaternion(500, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
     lean = ShoulderPrior(model)
@@ -156,7 +156,7 @@ def test_lean_shoulder_prior_is_model_penalty(model) -> None:  # type: ignore[no
 
 
 def test_shoulder_prior_signed_residual_is_the_residual_before_relu(model) -> None:  # type: ignore[no-untyped-def]
-    from limits.rotations import random_quaternion
+    from armtrack.limits.rotations import random_quaternion
 
     q = random_quaternion(300, generator=torch.Generator().manual_seed(1), dtype=torch.float64)
     prior = ShoulderPrior(model)
@@ -328,7 +328,7 @@ def test_prior_without_model_is_an_error(body: ArmBody) -> None:
 def test_config_unknown_key_and_shipped_configs() -> None:
     with pytest.raises(ConfigError, match="unknown key"):
         load_config(FitConfig, {"prior": "both", "wieght": 1})
-    from tracker.track import TrackConfig
+    from armtrack.tracker.fitting.sequence import TrackConfig
 
     for path in sorted((REPO / "configs" / "track").glob("*.yaml")):
         if path.name.endswith("_scene.yaml"):

@@ -6,18 +6,15 @@ import math
 
 import pytest
 import torch
-from hypothesis import given
-from hypothesis import strategies as st
-
-from limits.frames import REST_ROTATION, frames_from_markers
-from limits.rotations import (
+from armtrack.limits.frames import REST_ROTATION, frames_from_markers
+from armtrack.limits.rotations import (
     geodesic_angle,
     matrix_to_quaternion,
     quaternion_to_matrix,
     random_quaternion,
 )
-from tracker.body import ArmBody
-from tracker.kinematics import (
+from armtrack.tracker.fitting.body import ArmBody
+from armtrack.tracker.fitting.kinematics import (
     JOINTS,
     PARENTS,
     ArmPose,
@@ -26,6 +23,8 @@ from tracker.kinematics import (
     forward_kinematics_matrix,
     joint_offsets_mm,
 )
+from hypothesis import given
+from hypothesis import strategies as st
 
 from .conftest import random_rigid
 

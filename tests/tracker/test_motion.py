@@ -6,13 +6,9 @@ import itertools
 
 import pytest
 import torch
-from hypothesis import given
-from hypothesis import strategies as st
-
-from limits.config import ConfigError, load_config
-from limits.frames import REST_ROTATION
-from limits.rotations import geodesic_angle, quaternion_to_matrix, random_quaternion
-from tracker.motion import (
+from armtrack.limits.frames import REST_ROTATION
+from armtrack.limits.rotations import geodesic_angle, quaternion_to_matrix, random_quaternion
+from armtrack.tracker.synthetic.motion import (
     Keyframe,
     MotionConfig,
     ease,
@@ -20,6 +16,10 @@ from tracker.motion import (
     sample_motion,
     swing_twist_to_quaternion,
 )
+from hypothesis import given
+from hypothesis import strategies as st
+
+from armtrack.config import ConfigError, load_config
 
 
 def _deg(x: float) -> torch.Tensor:

@@ -6,10 +6,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from tracker import render as render_mod
-from tracker.cameras import Camera, Rig, load_rig
-from tracker.render import BackgroundConfig, Primitive, View, render_views
+from armtrack.tracker.synthetic import render as render_mod
+from armtrack.tracker.sensing.cameras import Camera, Rig, load_rig
+from armtrack.tracker.synthetic.render import BackgroundConfig, Primitive, View, render_views
 
 TINY = Path(__file__).resolve().parents[2] / "configs" / "rigs" / "tiny.yaml"
 NO_BG = BackgroundConfig(enabled=False)
@@ -171,8 +170,8 @@ def test_bad_inputs() -> None:
 # ---- the fast path (cached background, culled rays) against the plain reference -------------------
 def _posed_arm(frame: int) -> list[Primitive]:
     """The body model's primitives (torso, girdle, neck, head, arm, hand) in a pose of a sample scene."""
-    from tracker.body import body_primitives
-    from tracker.scene import load_scene
+    from armtrack.tracker.fitting.body import body_primitives
+    from armtrack.tracker.synthetic.scene import load_scene
 
     scene = load_scene(
         Path(__file__).resolve().parents[2] / "sample_scenes/inverted_arm/scene.yaml"

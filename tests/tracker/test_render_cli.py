@@ -4,11 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from armtrack.cli import app
+from armtrack.tracker.synthetic.scene import load_scene
+from armtrack.tracker.synthetic.scene_dir import SceneDir
 from typer.testing import CliRunner
-
-from tracker.cli import app
-from tracker.scene import load_scene
-from tracker.scene_dir import SceneDir
 
 SCENE = """\
 name: cli_test

@@ -1,4 +1,4 @@
-"""The experiment report (``tracker.report``) on a synthetic RUNS folder with known numbers.
+"""The experiment report (``armtrack.tracker.experiments.report``) on a synthetic RUNS folder with known numbers.
 
 The fixture has 4 scenes (2 inverted-arm, 2 reach) × 3 settings (``none``, ``both``, ``elbow``):
 one failed run, one pending run and one done run whose ``metrics.json`` is missing. Expected
@@ -19,8 +19,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from tracker.report import (
+from armtrack.tracker.experiments.report import (
     METRIC_COLUMNS,
     ReportError,
     build_report,

@@ -7,17 +7,17 @@ import json
 import numpy as np
 import pytest
 import torch
-
-from limits.config import ConfigError
-from limits.rotations import geodesic_angle
-from tracker.scene import (
+from armtrack.limits.rotations import geodesic_angle
+from armtrack.tracker.synthetic.scene import (
     Placement,
     load_scene,
     placement_to_T_world_thorax,
     save_scene,
     scene_from_mapping,
 )
-from tracker.scene_dir import SceneDir, SceneDirError, decode_depth, encode_depth
+from armtrack.tracker.synthetic.scene_dir import SceneDir, SceneDirError, decode_depth, encode_depth
+
+from armtrack.config import ConfigError
 
 from .conftest import REPO
 
@@ -229,17 +229,28 @@ def test_truth_merges_by_frame(tmp_path) -> None:
 
 
 PUBLIC = {
-    "tracker.body": {"ArmBody", "body_primitives", "load_body", "PART_IDS"},
-    "tracker.kinematics": {
+    "armtrack.tracker.fitting.body": {"ArmBody", "body_primitives", "load_body", "PART_IDS"},
+    "armtrack.tracker.fitting.kinematics": {
         "ArmPose",
         "forward_kinematics",
         "forward_kinematics_matrix",
         "JOINTS",
         "PARENTS",
     },
-    "tracker.motion": {"Keyframe", "MotionConfig", "sample_motion", "swing_twist_to_quaternion"},
-    "tracker.scene": {"SceneConfig", "Scene", "load_scene", "save_scene", "scene_from_mapping"},
-    "tracker.scene_dir": {
+    "armtrack.tracker.synthetic.motion": {
+        "Keyframe",
+        "MotionConfig",
+        "sample_motion",
+        "swing_twist_to_quaternion",
+    },
+    "armtrack.tracker.synthetic.scene": {
+        "SceneConfig",
+        "Scene",
+        "load_scene",
+        "save_scene",
+        "scene_from_mapping",
+    },
+    "armtrack.tracker.synthetic.scene_dir": {
         "SceneDir",
         "SceneDirError",
         "SceneTruth",

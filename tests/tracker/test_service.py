@@ -1,6 +1,6 @@
 """The tracking service over real HTTP: limit queries, tracking sessions, every bad request.
 
-A uvicorn server runs the app of :func:`tracker.service.create_app` in a background thread on a
+A uvicorn server runs the app of :func:`armtrack.tracker.service.create_app` in a background thread on a
 free loopback port for the whole module (so a test can also patch the fit to raise); the clients
 are httpx. Answers are compared with the same computations done in-process. After every bad
 request the server must still answer. One test starts ``armtrack serve`` as a subprocess.
@@ -27,12 +27,12 @@ import pytest
 import torch
 import uvicorn
 import yaml
+from armtrack.limits.rotations import quaternion_to_matrix, random_quaternion
+from armtrack.limits.synth import compose_swing_twist
+from armtrack.tracker.fitting.body import ArmBody
+from armtrack.tracker.fitting.sequence import SequenceTracker, TrackConfig, synthetic_arm_cloud
 
-from limits.config import load_config
-from limits.rotations import quaternion_to_matrix, random_quaternion
-from limits.synth import compose_swing_twist
-from tracker.body import ArmBody
-from tracker.track import SequenceTracker, TrackConfig, synthetic_arm_cloud
+from armtrack.config import load_config
 
 from .test_fit import T_SCENE, limits_model_path, model_cache_dir
 
@@ -50,7 +50,7 @@ def model_path(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPath
 
 @pytest.fixture(scope="module")
 def model(model_path: Path):  # type: ignore[no-untyped-def]
-    from limits.model import JointLimitModel
+    from armtrack.limits.model import JointLimitModel
 
     return JointLimitModel.load(model_path, side="right")
 
@@ -65,7 +65,7 @@ def _free_socket() -> socket.socket:
 @pytest.fixture(scope="module")
 def base_url(model) -> Iterator[str]:  # type: ignore[no-untyped-def]
     """A live server: models 'quick' (the default) and 'copy' (the same model), 4 MiB limit."""
-    from tracker.service import create_app
+    from armtrack.tracker.service import create_app
 
     app = create_app({"quick": model, "copy": model}, max_request_bytes=MAX_BYTES, fit_workers=2)
     sock = _free_socket()
@@ -351,7 +351,7 @@ def _clouds(n: int, seed: int = 0) -> list[np.ndarray]:
 
 
 def _in_process(model, cfg_dict: dict, clouds: list[np.ndarray], init=None) -> list[dict]:  # type: ignore[no-untyped-def]
-    from tracker.track import nan_to_none
+    from armtrack.tracker.fitting.sequence import nan_to_none
 
     cfg = load_config(TrackConfig, cfg_dict)
     tr = SequenceTracker(ArmBody(), cfg.fit, model, truth_init=init)
@@ -437,7 +437,7 @@ def _png(rgb: np.ndarray) -> bytes:
 
 @pytest.fixture(scope="module")
 def scene():  # type: ignore[no-untyped-def]
-    from tracker.scene_dir import SceneDir
+    from armtrack.tracker.synthetic.scene_dir import SceneDir
 
     sd = SceneDir(SCENE)
     return sd, sd.rig(), sd.read_truth()
@@ -464,7 +464,7 @@ def _scene_session(client: httpx.Client, scene, frame: int = 0) -> dict:  # type
 
 
 def test_session_of_image_frame_sets(client: httpx.Client, model, scene) -> None:  # type: ignore[no-untyped-def]
-    from tracker.pointcloud import frame_point_cloud
+    from armtrack.tracker.sensing.pointcloud import frame_point_cloud
 
     sd, rig, truth = scene
     s = _scene_session(client, scene)
@@ -652,7 +652,6 @@ def test_malformed_multipart_is_a_4xx(client: httpx.Client) -> None:
 def test_a_fit_that_raises_leaves_the_session_usable(
     client: httpx.Client, model, monkeypatch: pytest.MonkeyPatch
 ) -> None:  # type: ignore[no-untyped-def]
-    import tracker.track
 
     clouds = _clouds(3, seed=30)
     s = _new_session(client)
@@ -664,7 +663,9 @@ def test_a_fit_that_raises_leaves_the_session_usable(
     def boom(*args: object, **kwargs: object) -> None:
         raise FloatingPointError("injected failure")
 
-    monkeypatch.setattr(tracker.track, "fit_arm", boom)
+    from armtrack.tracker.fitting import sequence
+
+    monkeypatch.setattr(sequence, "fit_arm", boom)
     r = client.post(url, json={"points": clouds[1].tolist()})
     assert r.status_code == 500
     msg = _detail(r)
@@ -684,7 +685,7 @@ def test_a_fit_that_raises_leaves_the_session_usable(
 
 
 def test_session_store_limit() -> None:
-    from tracker.service import ServiceError, SessionStore
+    from armtrack.tracker.service import ServiceError, SessionStore
 
     store = SessionStore(max_sessions=1)
     fake = type("S", (), {"id": "x"})()
@@ -697,7 +698,7 @@ def test_session_store_limit() -> None:
 
 # ------------------------------------------------------------------------------------- CLI
 def test_cli_limits_specs() -> None:
-    from tracker.cli.serve import parse_limits_specs
+    from armtrack.tracker.cli.serve import parse_limits_specs
 
     assert parse_limits_specs(["a=x/m.json", "y/shoulder.json"]) == {
         "a": Path("x/m.json"),
@@ -710,9 +711,8 @@ def test_cli_limits_specs() -> None:
 
 @pytest.mark.slow
 def test_cli_serve_subprocess(model_path: Path, model, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    from armtrack.cli import app
     from typer.testing import CliRunner
-
-    from tracker.cli import app
 
     bad = CliRunner().invoke(app, ["serve", "--limits", str(tmp_path / "missing.json")])
     assert bad.exit_code == 2 and "model file not found" in bad.output

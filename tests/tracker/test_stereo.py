@@ -7,14 +7,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-
-from limits.config import ConfigError, load_config
-from tracker import pointcloud as pc_mod
-from tracker import stereo as stereo_mod
-from tracker.cameras import Camera, Rig, load_rig
-from tracker.pointcloud import FusedCloud, frame_point_cloud, read_ply, write_ply
-from tracker.render import Primitive, render_views
-from tracker.stereo import (
+from armtrack.tracker.sensing import pointcloud as pc_mod
+from armtrack.tracker.sensing import stereo as stereo_mod
+from armtrack.tracker.sensing.cameras import Camera, Rig, load_rig
+from armtrack.tracker.sensing.pointcloud import FusedCloud, frame_point_cloud, read_ply, write_ply
+from armtrack.tracker.sensing.stereo import (
     StereoConfig,
     StereoError,
     calibrate_pair,
@@ -22,6 +19,9 @@ from tracker.stereo import (
     match_pair,
     stereo_pair_points,
 )
+from armtrack.tracker.synthetic.render import Primitive, render_views
+
+from armtrack.config import ConfigError, load_config
 
 TINY = Path(__file__).resolve().parents[2] / "configs" / "rigs" / "tiny.yaml"
 # full-resolution matching on the tiny rig (its 160x120 images are already small)
@@ -207,8 +207,8 @@ def test_ply_round_trip(scene, tmp_path: Path) -> None:
 
 
 def _scene_folder(root: Path, rig: Rig, views_per_frame: list[dict]) -> None:
-    from tracker.cameras import write_calibration
-    from tracker.scene_dir import SceneDir
+    from armtrack.tracker.sensing.cameras import write_calibration
+    from armtrack.tracker.synthetic.scene_dir import SceneDir
 
     sd = SceneDir(root)
     write_calibration(rig, sd.calibration_yaml)
@@ -220,9 +220,8 @@ def _scene_folder(root: Path, rig: Rig, views_per_frame: list[dict]) -> None:
 def test_cli_stereo_end_to_end(scene, tmp_path: Path) -> None:
     import json
 
+    from armtrack.cli import app
     from typer.testing import CliRunner
-
-    from tracker.cli import app
 
     rig, views = scene
     root = tmp_path / "scene"

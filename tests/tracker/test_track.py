@@ -16,11 +16,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-
-from limits.synth import compose_swing_twist
-from tracker.body import ArmBody
-from tracker.fit import FitConfig
-from tracker.track import FramePose, synthetic_arm_cloud, track_clouds, twist_deg
+from armtrack.limits.synth import compose_swing_twist
+from armtrack.tracker.fitting.arm_fit import FitConfig
+from armtrack.tracker.fitting.body import ArmBody
+from armtrack.tracker.fitting.sequence import (
+    FramePose,
+    synthetic_arm_cloud,
+    track_clouds,
+    twist_deg,
+)
 
 from .test_fit import QUICK_FIT, T_SCENE, VIEWPOINTS, limits_model_path, model_cache_dir  # noqa: F401
 
@@ -34,7 +38,7 @@ def model_path(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPath
 
 @pytest.fixture(scope="module")
 def model(model_path: Path):  # type: ignore[no-untyped-def]
-    from limits.model import JointLimitModel
+    from armtrack.limits.model import JointLimitModel
 
     return JointLimitModel.load(model_path, side="right")
 
@@ -52,7 +56,7 @@ def straight_twist_sequence() -> tuple[np.ndarray, np.ndarray]:
 
 
 def _errors(poses: list[FramePose], q: np.ndarray, flex: np.ndarray, body: ArmBody) -> dict:
-    from tracker.kinematics import forward_kinematics
+    from armtrack.tracker.fitting.kinematics import forward_kinematics
 
     est_q = np.array([p.shoulder_quaternion_wxyz for p in poses])
     d = twist_deg(est_q) - twist_deg(q)
@@ -146,9 +150,8 @@ def test_divergence_reinitialises_by_search(model) -> None:  # type: ignore[no-u
 
 
 def test_track_cli_on_a_slice_of_the_inverted_arm_scene(model_path: Path, tmp_path: Path) -> None:
+    from armtrack.cli import app
     from typer.testing import CliRunner
-
-    from tracker.cli import app
 
     out = tmp_path / "run"
     res = CliRunner().invoke(
@@ -215,9 +218,8 @@ def test_track_cli_on_a_slice_of_the_inverted_arm_scene(model_path: Path, tmp_pa
 
 
 def test_track_cli_refuses_both_or_neither(tmp_path: Path) -> None:
+    from armtrack.cli import app
     from typer.testing import CliRunner
-
-    from tracker.cli import app
 
     res = CliRunner().invoke(app, ["track", "-o", str(tmp_path)])
     assert res.exit_code == 2 and "exactly one" in res.output
@@ -228,9 +230,8 @@ def test_track_cli_refuses_both_or_neither(tmp_path: Path) -> None:
 def test_scene_without_truth_skips_metrics(tmp_path: Path) -> None:
     import shutil
 
+    from armtrack.cli import app
     from typer.testing import CliRunner
-
-    from tracker.cli import app
 
     src = REPO / "sample_scenes" / "inverted_arm"
     scene = tmp_path / "scene"
@@ -252,7 +253,7 @@ def test_scene_without_truth_skips_metrics(tmp_path: Path) -> None:
 
 
 def test_a_failing_fit_does_not_stop_the_sequence(model, monkeypatch: pytest.MonkeyPatch) -> None:  # type: ignore[no-untyped-def]
-    import tracker.track as T
+    import armtrack.tracker.fitting.sequence as T
 
     body = ArmBody()
     q, flex = straight_twist_sequence()
@@ -274,7 +275,7 @@ def test_a_failing_fit_does_not_stop_the_sequence(model, monkeypatch: pytest.Mon
 
 
 def test_demo_tracking_part_writes_the_comparison(model_path: Path, tmp_path: Path) -> None:
-    from tracker.cli.demo import run_track_demo
+    from armtrack.tracker.cli.demo import run_track_demo
 
     res = run_track_demo(tmp_path, model_path, quick=True)
     m = json.loads((tmp_path / "metrics.json").read_text())
@@ -332,8 +333,8 @@ def test_shoulder_clamp_projects_a_fit_that_ends_outside(model) -> None:  # type
 
 def test_twisted_starts_outside_the_limits_are_turned_back(model, monkeypatch) -> None:  # type: ignore[no-untyped-def]
     """Near a straight elbow the extra twist starts are tried, but never outside the range."""
-    import tracker.track as track_mod
-    from tracker.fit import ArmObjective
+    import armtrack.tracker.fitting.sequence as track_mod
+    from armtrack.tracker.fitting.arm_fit import ArmObjective
 
     q, flex = straight_twist_sequence()
     body = ArmBody()

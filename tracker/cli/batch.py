@@ -9,7 +9,7 @@ then renders, computes the stereo clouds, tracks and scores every (scene, settin
 not done yet, with a progress bar; it can be stopped at any moment (Ctrl-C, or killed) and run
 again to resume. At the end it writes ``RUNS/summary.csv``, ``RUNS/timings.csv`` and the report
 (``RUNS/report.md``, ``RUNS/report.html``). ``report`` rebuilds the summary and the report from
-the run folders. Layout and semantics: :mod:`tracker.batch`, :mod:`tracker.experiment`.
+the run folders. Layout and semantics: :mod:`armtrack.tracker.experiments.batch`, :mod:`armtrack.tracker.experiments.experiment`.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ DEFAULT_EXPERIMENT = Path("configs/experiments/limits_ablation.yaml")
 
 
 def _build_report(runs_dir: Path, baseline: str | None) -> list[Path]:
-    from ..report import build_report
+    from armtrack.tracker.experiments.report import build_report
 
     kwargs: dict[str, Any] = {} if baseline is None else {"baseline": baseline}
     return list(build_report(runs_dir, **kwargs))
@@ -68,17 +68,16 @@ def batch(
     ] = False,
 ) -> None:
     """Run every (scene, setting) pair of an experiment; resumable; summary and report."""
+    from armtrack.tracker.experiments.batch import BACKENDS, BatchError, run_batch, task_state
+    from armtrack.tracker.experiments.experiment import load_experiment, plan_experiment
     from rich.console import Console
     from rich.table import Table
     from tqdm import tqdm
 
-    from limits.config import ConfigError
+    from armtrack.config import ConfigError
+    from armtrack.resources import default_path
 
-    from ..batch import BACKENDS, BatchError, run_batch, task_state
-    from ..experiment import load_experiment, plan_experiment
-    from ..scene import REPO_ROOT
-
-    path = experiment if experiment is not None else REPO_ROOT / DEFAULT_EXPERIMENT
+    path = experiment if experiment is not None else default_path(str(DEFAULT_EXPERIMENT))
     if backend not in BACKENDS:
         typer.echo(f"error: --backend: expected local or ray, got {backend!r}", err=True)
         raise typer.Exit(2)
@@ -98,7 +97,7 @@ def batch(
     except ConfigError as err:
         typer.echo(f"error: {err}", err=True)
         raise typer.Exit(2) from None
-    runs = out if out is not None else REPO_ROOT / "results" / "batch" / exp.name
+    runs = out if out is not None else default_path("results/batch") / exp.name
     console = Console(stderr=True)
     kinds: dict[str, dict[str, int]] = {}
     for t in plan.tasks:
@@ -179,7 +178,7 @@ def report(
     ] = None,
 ) -> None:
     """Rebuild RUNS/summary.csv, timings.csv and the report from the run folders."""
-    from ..batch import BatchError, read_plan, write_summary
+    from armtrack.tracker.experiments.batch import BatchError, read_plan, write_summary
 
     try:
         plan = read_plan(runs_dir)

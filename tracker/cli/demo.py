@@ -99,12 +99,13 @@ def run_limits_demo(
         ``{"out_dir", "subject_dir", "model_path", "config_path", "eval_json", "eval_md",
         "field_png", "rows", "fit_report", "seconds": {step: s}}`` (paths as :class:`Path`).
     """
-    from limits.cli import evaluate_model, fit_files, write_json
-    from limits.config import load_config, save_config
-    from limits.evaluate import format_table
-    from limits.fileio import atomic_write
-    from limits.model import LimitsConfig
-    from limits.synth import write_synthetic_subject
+    from armtrack.limits.cli import evaluate_model, fit_files, write_json
+    from armtrack.limits.evaluate import format_table
+    from armtrack.limits.model import LimitsConfig
+    from armtrack.limits.synth import write_synthetic_subject
+
+    from armtrack.config import load_config, save_config
+    from armtrack.fileio import atomic_write
 
     st = status or _no_status
     out = Path(out_dir)
@@ -173,7 +174,7 @@ def plot_limits_field(
 
     Each panel is one plane of elevation ``φ``: the model's valid set filled (blue), the truth's
     boundary as a black line, and the trial samples (shoulder frames of ``trials.csv``) whose
-    plane is within ``plane_window_deg`` of ``φ`` as dots. Angles as in :mod:`limits.synth.subject`.
+    plane is within ``plane_window_deg`` of ``φ`` as dots. Angles as in :mod:`armtrack.limits.synth.subject`.
 
     Returns:
         ``path`` (a PNG, written atomically).
@@ -183,10 +184,14 @@ def plot_limits_field(
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import torch
+    from armtrack.limits.cli import _trial_quaternions
+    from armtrack.limits.synth import (
+        compose_swing_twist,
+        decompose_swing_twist,
+        load_synthetic_subject,
+    )
 
-    from limits.cli import _trial_quaternions
-    from limits.fileio import atomic_write
-    from limits.synth import compose_swing_twist, decompose_swing_twist, load_synthetic_subject
+    from armtrack.fileio import atomic_write
 
     files = load_synthetic_subject(subject_dir)
     q_trials, _ = _trial_quaternions(model, Path(subject_dir))
@@ -270,23 +275,27 @@ def run_track_demo(
     Returns:
         ``{"metrics", "runs": {scene: comparison dict}, "figures": [paths], "seconds"}``.
     """
-    from limits.config import load_config, save_config
-    from limits.model import JointLimitModel
+    from armtrack.limits.model import JointLimitModel
+    from armtrack.tracker.fitting.sequence import (
+        TrackConfig,
+        _write_json,
+        compare_with_without_limits,
+    )
 
-    from ..scene import REPO_ROOT
-    from ..track import TrackConfig, _write_json, compare_with_without_limits
+    from armtrack.config import load_config, save_config
+    from armtrack.resources import default_path
 
     st = status or _no_status
     out = Path(out_dir)
     model = JointLimitModel.load(model_path, side="right")
-    cfg = load_config(TrackConfig, REPO_ROOT / TRACK_CONFIG)
+    cfg = load_config(TrackConfig, default_path(str(TRACK_CONFIG)))
     save_config(cfg, out / "track_config.yaml")
     seconds: dict[str, float] = {}
     runs: dict[str, dict[str, Any]] = {}
     t0 = time.perf_counter()
     with st("tracking the inverted-arm scene with and without limits…"):
         runs["inverted_arm"] = compare_with_without_limits(
-            REPO_ROOT / TRACK_SCENE,
+            default_path(str(TRACK_SCENE)),
             out / "track",
             model,
             cfg,
@@ -311,10 +320,9 @@ def demo(
     seed: Annotated[int, typer.Option("--seed", help="Seeds the synthetic subject.")] = 0,
 ) -> None:
     """Run the demo chain: subject → joint-limit model → eval → tracking with and without limits."""
+    from armtrack.limits.cli import user_errors
     from rich.console import Console
     from rich.table import Table
-
-    from limits.cli import user_errors
 
     err = Console(stderr=True)
     with user_errors():

@@ -18,12 +18,12 @@ DEFAULT_SCENE = Path("sample_scenes/inverted_arm/scene.yaml")
 
 def parse_frames(spec: str | None, n_frames: int) -> range:
     """``"A:B"`` (either end optional, B exclusive, clipped to the scene) or ``"A"`` → frames
-    (:func:`tracker.experiment.parse_frame_range`).
+    (:func:`armtrack.tracker.experiments.experiment.parse_frame_range`).
 
     Raises:
         typer.BadParameter: not of the form ``A:B`` with integers, or an empty range.
     """
-    from ..experiment import parse_frame_range
+    from armtrack.tracker.experiments.experiment import parse_frame_range
 
     try:
         return parse_frame_range(spec, n_frames)
@@ -63,13 +63,13 @@ def render(
     ] = None,
 ) -> None:
     """Render SCENE_FILE from every camera of its rig into a scene folder."""
+    from armtrack.tracker.synthetic.scene import load_scene, render_scene
     from tqdm import tqdm
 
-    from limits.config import ConfigError
+    from armtrack.config import ConfigError
+    from armtrack.resources import default_path
 
-    from ..scene import REPO_ROOT, load_scene, render_scene
-
-    scene_file = scene_file if scene_file is not None else REPO_ROOT / DEFAULT_SCENE
+    scene_file = scene_file if scene_file is not None else default_path(str(DEFAULT_SCENE))
     overrides = list(set_ or []) + ([f"seed={seed}"] if seed is not None else [])
     try:
         scene = load_scene(scene_file, overrides)

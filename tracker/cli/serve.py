@@ -7,7 +7,7 @@ Serves joint-limit queries (``/v1/limits/check``, ``/v1/limits/project``) agains
 given with ``--limits`` (repeatable; the name defaults to the file's stem; the first is the
 default model) and tracking sessions (``/v1/sessions``) with the TrackConfig of ``--config`` as
 the base of every session. The API is described at ``/docs`` and ``/openapi.json``; see
-:mod:`tracker.service`. ``--threads`` (default 1) sets torch's and OpenCV's threads: each
+:mod:`armtrack.tracker.service`. ``--threads`` (default 1) sets torch's and OpenCV's threads: each
 concurrent fit then uses one core; ``--workers`` is how many frames are fitted at once.
 """
 
@@ -100,12 +100,11 @@ def serve(
             )
             raise typer.Exit(2)
     import uvicorn
+    from armtrack.limits.model import ModelFileError
+    from armtrack.tracker.fitting.sequence import TrackConfig
+    from armtrack.tracker.service import create_app
 
-    from limits.config import ConfigError, load_config
-    from limits.model import ModelFileError
-
-    from ..service import create_app
-    from ..track import TrackConfig
+    from armtrack.config import ConfigError, load_config
 
     try:
         cfg = load_config(TrackConfig, config)

@@ -1,7 +1,7 @@
 """``armtrack stereo``: a rendered scene folder → one fused, filtered world point cloud per frame.
 
 Reads ``DIR/calibration.yaml`` and ``DIR/images/<camera>/<frame>.png`` (the layout of
-:mod:`tracker.scene_dir`), runs :func:`tracker.pointcloud.frame_point_cloud` on every frame and
+:mod:`armtrack.tracker.synthetic.scene_dir`), runs :func:`armtrack.tracker.sensing.pointcloud.frame_point_cloud` on every frame and
 writes ``CLOUDS/<frame:06d>.ply`` (binary PLY through open3d, positions in world mm, normals,
 colours; written to a temporary file and renamed). Frames whose PLY exists are skipped unless
 ``--overwrite``. A frame whose images are missing or unreadable is **recorded as failed and the
@@ -9,7 +9,7 @@ run goes on**; the failures are listed at the end, in ``quality.json``, and the 
 The resolved stereo config is saved as ``CLOUDS/stereo_config.yaml``.
 
 When the scene has depth and label PNGs, ``CLOUDS/quality.json`` holds per frame and pair the
-depth error on arm pixels (median, p90, completeness; :func:`tracker.stereo.depth_quality`: the
+depth error on arm pixels (median, p90, completeness; :func:`armtrack.tracker.sensing.stereo.depth_quality`: the
 pair's disparity map against the rendered depth in the left rectified view), and overall figures:
 the pixel-weighted mean of the per-frame medians and p90s, and the pooled completeness.
 """
@@ -79,18 +79,22 @@ def stereo(
 ) -> None:
     """Stereo point clouds (world mm) for every frame of a rendered scene folder."""
     import numpy as np
+    from armtrack.tracker.cli.render import parse_frames
+    from armtrack.tracker.sensing.pointcloud import frame_point_cloud, write_ply
+    from armtrack.tracker.sensing.stereo import (
+        StereoConfig,
+        StereoError,
+        depth_errors,
+        summarize_errors,
+    )
+    from armtrack.tracker.synthetic.scene_dir import SceneDir, SceneDirError
     from tqdm import tqdm
 
-    from limits.config import ConfigError, load_config, save_config
-    from limits.fileio import atomic_write
+    from armtrack.config import ConfigError, load_config, save_config
+    from armtrack.fileio import atomic_write
+    from armtrack.resources import default_path
 
-    from ..pointcloud import frame_point_cloud, write_ply
-    from ..scene import REPO_ROOT
-    from ..scene_dir import SceneDir, SceneDirError
-    from ..stereo import StereoConfig, StereoError, depth_errors, summarize_errors
-    from .render import parse_frames
-
-    root = scene_dir if scene_dir is not None else REPO_ROOT / DEFAULT_SCENE_DIR
+    root = scene_dir if scene_dir is not None else default_path(str(DEFAULT_SCENE_DIR))
     sd = SceneDir(root)
     try:
         cfg = load_config(StereoConfig, config, list(set_ or []))

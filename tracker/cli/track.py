@@ -66,21 +66,20 @@ def track(
     ] = None,
 ) -> None:
     """Track the arm in a scene folder; write poses, metrics and figures."""
+    from armtrack.tracker.cli.render import parse_frames
+    from armtrack.tracker.fitting.sequence import TrackConfig, track_scene
+    from armtrack.tracker.synthetic.scene_dir import SceneDir, SceneDirError
     from rich.console import Console
     from rich.table import Table
     from tqdm import tqdm
 
-    from limits.config import ConfigError, load_config
-
-    from ..scene import REPO_ROOT
-    from ..scene_dir import SceneDir, SceneDirError
-    from ..track import TrackConfig, track_scene
-    from .render import parse_frames
+    from armtrack.config import ConfigError, load_config
+    from armtrack.resources import default_path
 
     if (limits is None) == (not no_limits):
         typer.echo("error: give exactly one of --limits MODEL.json or --no-limits", err=True)
         raise typer.Exit(2)
-    root = scene_dir if scene_dir is not None else REPO_ROOT / DEFAULT_SCENE_DIR
+    root = scene_dir if scene_dir is not None else default_path(str(DEFAULT_SCENE_DIR))
     overrides = list(set_ or [])
     if no_limits:
         overrides.append("fit.prior=none")
@@ -98,7 +97,7 @@ def track(
         raise typer.Exit(2) from None
     model = None
     if limits is not None:
-        from limits.model import JointLimitModel, ModelFileError
+        from armtrack.limits.model import JointLimitModel, ModelFileError
 
         try:
             model = JointLimitModel.load(limits, side="right")
@@ -128,7 +127,7 @@ def track(
             if cfg.fit.prior == "both"
             else f"_{'nolimits' if cfg.fit.prior == 'none' else cfg.fit.prior}"
         )
-        out = REPO_ROOT / "results" / "track" / f"{root.name}{suffix}"
+        out = default_path("results/track") / f"{root.name}{suffix}"
     bar = tqdm(
         total=len([f for f in selected if f in set(available)]),
         desc=f"track {root.name}",

@@ -2,7 +2,7 @@
 
 ``armtrack serve`` runs :func:`create_app` with uvicorn; ``/docs`` and ``/openapi.json`` describe
 every body. Conventions: quaternions ``(w, x, y, z)``, real part first; rotation matrices act on
-column vectors; positions in millimetres in the world frame of :mod:`tracker.cameras`; angles in
+column vectors; positions in millimetres in the world frame of :mod:`armtrack.tracker.sensing.cameras`; angles in
 degrees in names ending ``_deg``; non-finite numbers are JSON ``null``; every error is
 ``{"detail": message}`` naming the field, what was expected and what came.
 
@@ -16,7 +16,7 @@ Endpoints:
   which skips the JSON parse of the request.
 * ``POST /v1/limits/project`` — the same input (optional ``"margin_deg"``) → ``{"quaternions":
   (N, 4), "moved_deg": (N,), "was_inside": (N,)}`` (+ ``"matrices"`` for matrix input).
-* ``POST /v1/sessions`` — :class:`~tracker.service.schemas.SessionCreate`: calibration text (an
+* ``POST /v1/sessions`` — :class:`armtrack.tracker.service.schemas.SessionCreate`: calibration text (an
   OpenCV FileStorage YAML, the content of a scene's ``calibration.yaml``; optional for
   point-cloud-only sessions), body mapping, ``T_world_thorax`` (4×4 mm), ``limits`` (a model
   name; key left out: the default model; ``null``: no model, ``fit.prior=none``), ``config``
@@ -30,12 +30,12 @@ Endpoints:
 
 Choices:
 
-* **Unit norms**: quaternions whose norm is within :data:`~tracker.service.parse.UNIT_TOLERANCE`
+* **Unit norms**: quaternions whose norm is within :data:`armtrack.tracker.service.parse.UNIT_TOLERANCE`
   (1e-3) of 1 are normalised (JSON round-trips and float32 clients produce such values);
   farther ones are refused with 422 naming the row. Rotation matrices likewise (``|RᵀR − I|``).
 * **Bodies are parsed by the routes**, not by pydantic (``orjson.loads`` → numpy; validating a
   nested list of 40,000 floats in pydantic costs more than the query); the pydantic models of
-  :mod:`tracker.service.schemas` document them in OpenAPI. A body without ``Content-Type`` is
+  :mod:`armtrack.tracker.service.schemas` document them in OpenAPI. A body without ``Content-Type`` is
   read as JSON. For big limit batches, raw float32 (``application/octet-stream``) skips the
   JSON encode and parse on both ends, which are most of the time of a 10,000-quaternion check.
 * **Size limit** (413): on ``Content-Length`` before reading, and counted while streaming for
@@ -50,9 +50,9 @@ Choices:
   before the frame; bad input never changes a session.
 """
 
-from .app import DEFAULT_MAX_REQUEST_BYTES, create_app, load_models
-from .parse import UNIT_TOLERANCE, ServiceError
-from .sessions import Session, SessionStore
+from armtrack.tracker.service.app import DEFAULT_MAX_REQUEST_BYTES, create_app, load_models
+from armtrack.tracker.service.parse import UNIT_TOLERANCE, ServiceError
+from armtrack.tracker.service.sessions import Session, SessionStore
 
 __all__ = [
     "DEFAULT_MAX_REQUEST_BYTES",

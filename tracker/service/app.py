@@ -1,7 +1,7 @@
 """The FastAPI application of the tracking service: routes, size limit, errors, OpenAPI.
 
-See :mod:`tracker.service` for the API. :func:`create_app` builds one app around a set of loaded
-joint-limit models and a base :class:`~tracker.track.TrackConfig`; ``armtrack serve`` runs it
+See :mod:`armtrack.tracker.service` for the API. :func:`create_app` builds one app around a set of loaded
+joint-limit models and a base :class:`armtrack.tracker.fitting.sequence.TrackConfig`; ``armtrack serve`` runs it
 with uvicorn.
 """
 
@@ -19,21 +19,12 @@ from typing import Any
 
 import numpy as np
 import torch
-from fastapi import FastAPI, Query, Request
-from fastapi.exceptions import RequestValidationError
-from fastapi.openapi.utils import get_openapi
-from pydantic import ValidationError
-from starlette.concurrency import run_in_threadpool
-from starlette.exceptions import HTTPException as StarletteHTTPException
-from starlette.responses import Response
-
-from limits import __version__
-from limits.model import JointLimitModel
-from limits.rotations import geodesic_angle, quaternion_to_matrix
-
-from ..track import TrackConfig
-from . import schemas as S
-from .http import (
+from armtrack.limits import __version__
+from armtrack.limits.model import JointLimitModel
+from armtrack.limits.rotations import geodesic_angle, quaternion_to_matrix
+from armtrack.tracker.fitting.sequence import TrackConfig
+from armtrack.tracker.service import schemas as S
+from armtrack.tracker.service.http import (
     BodySizeLimit,
     doc_body,
     error_response,
@@ -44,7 +35,7 @@ from .http import (
     media_type,
     thread_setter,
 )
-from .parse import (
+from armtrack.tracker.service.parse import (
     ServiceError,
     as_array,
     as_orientations,
@@ -54,7 +45,14 @@ from .parse import (
     loads_object,
     parse_octet_stream,
 )
-from .sessions import SessionStore, build_session
+from armtrack.tracker.service.sessions import SessionStore, build_session
+from fastapi import FastAPI, Query, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.openapi.utils import get_openapi
+from pydantic import ValidationError
+from starlette.concurrency import run_in_threadpool
+from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.responses import Response
 
 __all__ = ["DEFAULT_MAX_REQUEST_BYTES", "create_app", "load_models"]
 
@@ -355,7 +353,7 @@ def create_app(
             build_session, req, set(req.model_fields_set), loaded, base_cfg
         )
         store.add(session)
-        from limits.config import config_to_dict
+        from armtrack.config import config_to_dict
 
         return json_response(
             {

@@ -2,7 +2,7 @@
 
 :class:`BodySizeLimit` is plain ASGI middleware (it must see the raw byte stream to stop a
 chunked upload as soon as it passes the limit); the rest are small helpers of
-:mod:`tracker.service.app`.
+:mod:`armtrack.tracker.service.app`.
 """
 
 from __future__ import annotations
@@ -13,11 +13,10 @@ from typing import Any
 
 import orjson
 import torch
+from armtrack.tracker.service.parse import ServiceError
 from pydantic import BaseModel
 from starlette.requests import Request
 from starlette.responses import Response
-
-from .parse import ServiceError
 
 __all__ = [
     "BodySizeLimit",

@@ -6,11 +6,11 @@ routes can turn any problem into one JSON error ``{"detail": message}``.
 
 Big arrays are parsed with :func:`orjson.loads` (about 3× the standard library's speed) and
 :func:`numpy.asarray` rather than a pydantic model: validating a nested list of 40,000 floats in pydantic costs more than the whole query
-(see :mod:`tracker.service`); the pydantic models in :mod:`tracker.service.schemas` document the
+(see :mod:`armtrack.tracker.service`); the pydantic models in :mod:`armtrack.tracker.service.schemas` document the
 same bodies in the OpenAPI description.
 
 Conventions: quaternions ``(w, x, y, z)``, real part first; rotation matrices act on column
-vectors; positions in millimetres in the world frame of :mod:`tracker.cameras`.
+vectors; positions in millimetres in the world frame of :mod:`armtrack.tracker.sensing.cameras`.
 """
 
 from __future__ import annotations
@@ -125,7 +125,7 @@ def as_orientations(a: np.ndarray, name: str) -> np.ndarray:
 
     Quaternions within :data:`UNIT_TOLERANCE` of unit norm are normalised; matrices within it of
     orthonormal (and with determinant +1) are converted with
-    :func:`limits.rotations.matrix_to_quaternion` and normalised.
+    :func:`armtrack.limits.rotations.matrix_to_quaternion` and normalised.
 
     Raises:
         ServiceError: 422 naming the first offending row and its norm / orthonormality error.
@@ -154,8 +154,7 @@ def as_orientations(a: np.ndarray, name: str) -> np.ndarray:
         return a / norm[:, None] if a.size else a
     if a.ndim == 3 and a.shape[1:] == (3, 3):
         import torch
-
-        from limits.rotations import matrix_to_quaternion
+        from armtrack.limits.rotations import matrix_to_quaternion
 
         if not len(a):
             return np.zeros((0, 4))

@@ -2,12 +2,12 @@
 
 The small bodies (a new session) are validated with these models directly. The big ones — limit
 queries with thousands of orientations, point clouds, images — are parsed by
-:mod:`tracker.service.parse` straight into numpy (pydantic validation of a nested list of 40,000
+:mod:`armtrack.tracker.service.parse` straight into numpy (pydantic validation of a nested list of 40,000
 floats costs more than the query itself); their models here only document the bodies in
 ``/openapi.json``.
 
 Conventions: quaternions ``(w, x, y, z)``, real part first; rotation matrices act on column
-vectors; positions in millimetres in the world frame of :mod:`tracker.cameras`; angles in degrees
+vectors; positions in millimetres in the world frame of :mod:`armtrack.tracker.sensing.cameras`; angles in degrees
 in names ending ``_deg``. Non-finite numbers in responses are JSON ``null``.
 """
 

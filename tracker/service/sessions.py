@@ -1,14 +1,14 @@
-"""Tracking sessions of the service: one :class:`~tracker.track.SequenceTracker` each.
+"""Tracking sessions of the service: one :class:`armtrack.tracker.fitting.sequence.SequenceTracker` each.
 
 A session holds what stays fixed over a sequence — the rig (from the calibration text), the
-body, the resolved :class:`~tracker.track.TrackConfig`, the joint-limit model, the default torso
+body, the resolved :class:`armtrack.tracker.fitting.sequence.TrackConfig`, the joint-limit model, the default torso
 pose — and the tracker, whose state (last pose, whether the next frame needs a fresh
 initialisation) warm-starts each frame from the previous one.
 
 Concurrency: each session has an :class:`asyncio.Lock`, so its frames are fitted one at a time
 and in the order they arrive; different sessions run in parallel in the service's worker
 threads. :meth:`Session.fit_frame` is all-or-nothing: when the fit raises, the tracker's state is
-restored to what it was before the frame and a 500 :class:`~tracker.service.parse.ServiceError`
+restored to what it was before the frame and a 500 :class:`armtrack.tracker.service.parse.ServiceError`
 is raised, so the next frame continues as if the failed one had never been sent.
 """
 
@@ -28,14 +28,13 @@ from typing import Any
 
 import numpy as np
 import torch
+from armtrack.tracker.fitting.body import ArmBody, load_body
+from armtrack.tracker.fitting.sequence import SequenceTracker, TrackConfig, nan_to_none
+from armtrack.tracker.sensing.cameras import CalibrationError, Rig, read_calibration
+from armtrack.tracker.service.parse import ServiceError, as_transform, decode_image
+from armtrack.tracker.service.schemas import SessionCreate
 
-from limits.config import ConfigError, config_to_dict, load_config
-
-from ..body import ArmBody, load_body
-from ..cameras import CalibrationError, Rig, read_calibration
-from ..track import SequenceTracker, TrackConfig, nan_to_none
-from .parse import ServiceError, as_transform, decode_image
-from .schemas import SessionCreate
+from armtrack.config import ConfigError, config_to_dict, load_config
 
 __all__ = ["Session", "SessionStore", "build_session", "read_calibration_text"]
 
@@ -43,10 +42,10 @@ log = logging.getLogger(__name__)
 
 
 def read_calibration_text(text: str) -> Rig:
-    """A :class:`~tracker.cameras.Rig` from the text of an OpenCV FileStorage calibration file.
+    """A :class:`armtrack.tracker.sensing.cameras.Rig` from the text of an OpenCV FileStorage calibration file.
 
     Raises:
-        ServiceError: 422 with :func:`~tracker.cameras.read_calibration`'s message (naming the
+        ServiceError: 422 with :func:`armtrack.tracker.sensing.cameras.read_calibration`'s message (naming the
             key) when the text is not a usable calibration.
     """
     if not text.strip():
@@ -197,8 +196,8 @@ class Session:
         }
 
     def _stereo(self, images: Mapping[str, np.ndarray]) -> np.ndarray:
-        from ..pointcloud import frame_point_cloud
-        from ..stereo import StereoError
+        from armtrack.tracker.sensing.pointcloud import frame_point_cloud
+        from armtrack.tracker.sensing.stereo import StereoError
 
         assert self.rig is not None
         try:
@@ -292,7 +291,7 @@ def build_session(
             raise ServiceError(
                 422, "calibration: no stereo pairs ('pairs' key); image frames need at least one"
             )
-        from ..stereo import StereoError, rig_pairs
+        from armtrack.tracker.sensing.stereo import StereoError, rig_pairs
 
         try:
             rig_pairs(rig, cfg.stereo)

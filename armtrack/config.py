@@ -26,7 +26,7 @@ from typing import Any, TypeVar
 import pydantic
 import yaml
 
-from .fileio import atomic_write
+from armtrack.fileio import atomic_write
 
 __all__ = [
     "STRICT",

@@ -3,9 +3,9 @@
 ``armtrack batch EXPERIMENT.yaml -o RUNS/`` tracks many (scene, setting) pairs and writes a RUNS
 folder; :func:`build_report` turns it (finished or partly finished) into ``RUNS/report.md``,
 ``RUNS/report.html`` (self-contained: figures embedded as base64 PNGs) and the figures under
-``RUNS/report/``. The report is split in three modules: :mod:`tracker.report_data` reads the RUNS
+``RUNS/report/``. The report is split in three modules: :mod:`armtrack.tracker.experiments.report_data` reads the RUNS
 folder (its layout is described there; :func:`read_runs`, :class:`Runs`, :class:`Run`,
-:class:`Timing` and :class:`ReportError` are re-exported here), :mod:`tracker.report_figures`
+:class:`Timing` and :class:`ReportError` are re-exported here), :mod:`armtrack.tracker.experiments.report_figures`
 draws the figures, and this module aggregates, compares settings and writes the markdown and HTML.
 
 Conventions. A *condition* is everything but the setting: (scene, motion, rig, noise σ, seed);
@@ -17,8 +17,8 @@ improvement. Settings are listed baseline first, then by name; motions and scene
 output depends only on the inputs (no timestamps), so rebuilding gives identical files.
 
 This module imports neither torch nor open3d at import time; matplotlib is imported inside the
-figure functions (:mod:`tracker.report_figures`). Writing goes through
-:func:`limits.fileio.atomic_write` (imported when writing).
+figure functions (:mod:`armtrack.tracker.experiments.report_figures`). Writing goes through
+:func:`armtrack.fileio.atomic_write` (imported when writing).
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from tracker.report_data import (
+from armtrack.tracker.experiments.report_data import (
     METRIC_COLUMNS,
     STAGES,
     ReportError,
@@ -43,7 +43,12 @@ from tracker.report_data import (
     nanmedian,
     read_runs,
 )
-from tracker.report_figures import errors_figure, inverted_figure, speed_figure, twist_figure
+from armtrack.tracker.experiments.report_figures import (
+    errors_figure,
+    inverted_figure,
+    speed_figure,
+    twist_figure,
+)
 
 __all__ = [
     "DEFAULT_TOLERANCES",
@@ -548,7 +553,7 @@ def build_report(
         ReportError: ``summary.csv`` is missing or corrupt (see :func:`read_runs`).
         ValueError: an unknown format.
     """
-    from limits.fileio import atomic_write  # imports torch (via limits/__init__): write time only
+    from armtrack.fileio import atomic_write  # imports torch (via limits/__init__): write time only
 
     unknown = [f for f in formats if f not in ("md", "html")]
     if unknown:

@@ -2,10 +2,10 @@
 frame's fit uses (:func:`select_arm_points`).
 
 The arm's surface is the union of the upper-arm and forearm capsules (segments shoulder → elbow
-and elbow → wrist, radii from :class:`tracker.body.ArmBody`) and the hand (a capsule or an
+and elbow → wrist, radii from :class:`armtrack.tracker.fitting.body.ArmBody`) and the hand (a capsule or an
 ellipsoid); the torso's is its ellipsoid, the shoulder girdle and the neck and head. Distances
 are signed (negative inside), in millimetres, batched over leading dimensions of the pose.
-:mod:`tracker.fit` builds the objective on them.
+:mod:`armtrack.tracker.fitting.arm_fit` builds the objective on them.
 """
 
 from __future__ import annotations
@@ -16,12 +16,11 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
-
-from .body import ArmBody
-from .kinematics import ArmPose
+from armtrack.tracker.fitting.body import ArmBody
+from armtrack.tracker.fitting.kinematics import ArmPose
 
 if TYPE_CHECKING:
-    from .fit import FitConfig
+    from armtrack.tracker.fitting.arm_fit import FitConfig
 
 __all__ = ["robust_kernel", "select_arm_points", "surface_distance", "torso_distance"]
 
@@ -72,13 +71,13 @@ def surface_distance(
     The surface is the union of the upper-arm capsule, the forearm capsule and the hand:
     ``hand="capsule"`` (the tracker's default) a round capsule along the forearm's axis covering
     the hand ellipsoid's length, of radius the mean of its two cross-section semi-axes;
-    ``"ellipsoid"`` the flat ellipsoid of :class:`tracker.body.HandShape` (radial-scaling
+    ``"ellipsoid"`` the flat ellipsoid of :class:`armtrack.tracker.fitting.body.HandShape` (radial-scaling
     distance, exact on its axes); ``"none"`` no hand. Capsules are rotationally symmetric, so
     ``(R · Rx(π), −β)`` gives the same distances as ``(R, β)`` for every hand model.
 
     Args:
         points_mm: ``(N, 3)`` or ``(..., N, 3)`` world points, mm.
-        pose: an :class:`~tracker.kinematics.ArmPose` with batch dims ``...``.
+        pose: an :class:`armtrack.tracker.fitting.kinematics.ArmPose` with batch dims ``...``.
         body: the sizes the pose was computed with.
         hand: ``capsule``, ``ellipsoid`` or ``none``.
 
@@ -113,7 +112,7 @@ def torso_distance(
     """Approximate distance (mm, > 0 outside) of world points ``(N, 3)`` to the torso → ``(N,)``.
 
     The torso is the trunk ellipsoid, the shoulder-girdle capsule, and the neck capsule and head
-    sphere when ``body.head`` is set (the shapes of :func:`tracker.body.body_primitives`).
+    sphere when ``body.head`` is set (the shapes of :func:`armtrack.tracker.fitting.body.body_primitives`).
     """
     T = T_world_thorax.to(points_mm)
     p = (points_mm - T[:3, 3]) @ T[:3, :3]  # thorax frame

@@ -1,12 +1,12 @@
 """Synthetic scenes: a rig, a body, its placement and a keyframed motion, in one YAML file.
 
 A scene file (``sample_scenes/*/scene.yaml``; the fields are :class:`SceneConfig`'s) is loaded
-strictly — unknown keys and impossible values are a :class:`~limits.config.ConfigError` naming
+strictly — unknown keys and impossible values are a :class:`armtrack.config.ConfigError` naming
 the file and the field — and resolved into a :class:`Scene`: the rig and the body read, the
 thorax placed in the world. Paths inside a scene file (``rig``, ``body``) are tried relative to
 the scene file's folder first, then to the repository root.
 
-World frame (that of :mod:`tracker.cameras`): mm, **Z up**, the subject faces **+Y**, its right
+World frame (that of :mod:`armtrack.tracker.sensing.cameras`): mm, **Z up**, the subject faces **+Y**, its right
 is **+X**; the origin is near the right shoulder. With the default ``placement`` the thorax's
 X (forward), Y (up), Z (right) are the world's +Y, +Z, +X and the shoulder (glenohumeral centre)
 is at the origin. A motion may leave the body's joint range: it still renders.
@@ -29,22 +29,26 @@ from typing import Annotated, Any
 
 import numpy as np
 import torch
+from armtrack.tracker.fitting.body import ArmBody, body_primitives, load_body
+from armtrack.tracker.fitting.kinematics import ArmPose, forward_kinematics
+from armtrack.tracker.sensing.cameras import Rig, load_rig
+from armtrack.tracker.synthetic.motion import (
+    MotionConfig,
+    MotionSamples,
+    quaternion_to_swing_twist,
+    sample_motion,
+)
+from armtrack.tracker.synthetic.render import BackgroundConfig, View, render_views
 from pydantic import Field, model_validator
 from pydantic.dataclasses import dataclass
 
-from limits.config import STRICT, ConfigError, apply_overrides, config_to_dict, load_config
-from limits.fileio import atomic_write
-
-from .body import ArmBody, body_primitives, load_body
-from .cameras import Rig, load_rig
-from .kinematics import ArmPose, forward_kinematics
-from .motion import MotionConfig, MotionSamples, quaternion_to_swing_twist, sample_motion
-from .render import BackgroundConfig, View, render_views
+from armtrack.config import STRICT, ConfigError, apply_overrides, config_to_dict, load_config
+from armtrack.fileio import atomic_write
+from armtrack.resources import portable, resolve_path
 
 __all__ = [
     "DEFAULT_BODY",
     "DEFAULT_RIG",
-    "REPO_ROOT",
     "Placement",
     "RenderResult",
     "Scene",
@@ -56,8 +60,6 @@ __all__ = [
     "scene_from_mapping",
 ]
 
-#: The repository root (where ``configs/`` lives); relative scene paths are tried here second.
-REPO_ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_RIG = "configs/rigs/default.yaml"
 DEFAULT_BODY = "configs/body/default.yaml"
 
@@ -109,7 +111,7 @@ class SceneConfig:
     seed: int = 0
     """Seed of the sensor noise (each frame and camera derive their own)."""
     background: BackgroundConfig = Field(default_factory=BackgroundConfig)
-    """Textured back wall and floor (see :class:`tracker.render.BackgroundConfig`)."""
+    """Textured back wall and floor (see :class:`armtrack.tracker.synthetic.render.BackgroundConfig`)."""
 
     @model_validator(mode="after")
     def _consistent(self) -> SceneConfig:
@@ -152,30 +154,9 @@ def placement_to_T_world_thorax(placement: Placement, body: ArmBody) -> np.ndarr
 
 
 def _resolve(path: str, field: str, source: Path | None) -> Path:
-    p = Path(path).expanduser()
-    tried = []
-    if p.is_absolute():
-        tried.append(p)
-    else:
-        if source is not None:
-            tried.append(source.parent / p)
-        tried.append(REPO_ROOT / p)
-    for t in tried:
-        if t.is_file():
-            return t.resolve()
     where = source if source is not None else "scene"
-    raise ConfigError(
-        f"{where}: {field}: file {path!r} not found (tried {', '.join(str(t) for t in tried)}); "
-        f"give a path relative to the scene file or the repository root"
-    )
-
-
-def _portable(path: Path) -> str:
-    """``path`` relative to the repository root when inside it, else absolute."""
-    try:
-        return path.resolve().relative_to(REPO_ROOT).as_posix()
-    except ValueError:
-        return str(path.resolve())
+    bases = [source.parent] if source is not None else []
+    return resolve_path(path, f"{where}: {field}", bases)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -269,7 +250,7 @@ class Scene:
     def resolved_dict(self) -> dict[str, Any]:
         """The config as saved with a render: body inline, rig path portable, explicit pose."""
         d = config_to_dict(self.config)
-        d["rig"] = _portable(self.rig_path)
+        d["rig"] = portable(self.rig_path)
         d["body"] = config_to_dict(self.body)
         for k in d["motion"]["keyframes"]:
             for key in [key for key, v in k.items() if v is None]:
@@ -387,7 +368,7 @@ def render_scene(
     keep_scene_file: Path | None = None,
     on_frame: Any = None,
 ) -> RenderResult:
-    """Render ``scene`` into a scene folder (:mod:`tracker.scene_dir`), resuming where it stopped.
+    """Render ``scene`` into a scene folder (:mod:`armtrack.tracker.synthetic.scene_dir`), resuming where it stopped.
 
     Writes the resolved ``scene.yaml`` (unless ``keep_scene_file`` is that folder's own scene
     file), ``calibration.yaml``, one image (+ depth, labels) per camera and frame, and
@@ -408,8 +389,8 @@ def render_scene(
     Raises:
         ValueError: the folder holds frames of a different scene and ``overwrite`` is false.
     """
-    from .cameras import write_calibration
-    from .scene_dir import SceneDir
+    from armtrack.tracker.sensing.cameras import write_calibration
+    from armtrack.tracker.synthetic.scene_dir import SceneDir
 
     sd = SceneDir(out_dir)
     frame_range = list(scene.frames if frames is None else frames)

@@ -1,4 +1,4 @@
-"""Reading a RUNS folder for the experiment report (:mod:`tracker.report`).
+"""Reading a RUNS folder for the experiment report (:mod:`armtrack.tracker.experiments.report`).
 
 ``armtrack batch EXPERIMENT.yaml -o RUNS/`` writes a RUNS folder; :func:`read_runs` parses it
 (finished or partly finished) into :class:`Runs`. The layout read (written by the batch runner):
@@ -10,7 +10,7 @@
 * ``timings.csv`` — per run: the seconds and frames of the shared render and stereo tasks of its
   scene (0 s when pre-rendered or cached), the fit seconds, frames and rate, and the attempts;
 * ``experiment.yaml`` — the experiment (``name:`` and ``description:`` at the top level);
-* ``runs/<run_id>/metrics.json`` — :func:`tracker.track.sequence_metrics` output with
+* ``runs/<run_id>/metrics.json`` — :func:`armtrack.tracker.fitting.sequence.sequence_metrics` output with
   ``per_frame`` lists (errors in degrees and millimetres per tracked frame).
 
 Also here: the NaN-skipping mean and median shared by the report's tables and figures. This module
@@ -46,7 +46,7 @@ __all__ = [
 ]
 
 # The logger of tracker.report, where read_runs lived before the split (keeps log filters working).
-log = logging.getLogger("tracker.report")
+log = logging.getLogger("armtrack.tracker.experiments.report")
 
 #: Columns of ``summary.csv`` before the override keys, in order.
 LEADING_COLUMNS = ("run_id", "scene", "motion", "rig", "noise_sigma", "seed", "setting")

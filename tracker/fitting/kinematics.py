@@ -7,9 +7,9 @@ The kinematic tree is written once, as a ``parents`` array over :data:`JOINTS`::
            └─ elbow   offset (upper_arm.length_mm, 0, 0) in the upper-arm frame; hinge Ry(β)
                 └─ wrist  offset (forearm.length_mm, 0, 0) in the forearm frame; no rotation
 
-Conventions (those of :mod:`limits.frames`): the shoulder rotation ``R`` (or quaternion
+Conventions (those of :mod:`armtrack.limits.frames`): the shoulder rotation ``R`` (or quaternion
 ``(w, x, y, z)``, real part first) is the upper-arm frame expressed in the ISB thorax frame
-(X forward, Y up, Z right) exactly as :func:`limits.frames_from_markers` returns it: columns
+(X forward, Y up, Z right) exactly as :func:`armtrack.limits.frames_from_markers` returns it: columns
 ``a1`` along the upper arm, ``a2`` the elbow hinge axis, ``a3 = a1 × a2``. The elbow turns the
 forearm by ``β`` about the upper arm's local ``+y``: ``R_fore = R_upper · Ry(β)``, so the forearm
 points along ``R_upper · (cos β, 0, −sin β)``. Any real ``β`` is allowed, negative flexion (the
@@ -34,11 +34,10 @@ import dataclasses
 from dataclasses import dataclass
 
 import torch
+from armtrack.limits.rotations import quaternion_to_matrix
+from armtrack.tracker.fitting.body import ArmBody
 
-from limits._checks import as_float_tensor, check_last_dims
-from limits.rotations import quaternion_to_matrix
-
-from .body import ArmBody
+from armtrack.checks import as_float_tensor, check_last_dims
 
 __all__ = [
     "JOINTS",

@@ -1,6 +1,6 @@
 """Batch runs: every task of an experiment plan, on a local process pool or a Ray cluster.
 
-:func:`run_batch` takes a :class:`tracker.experiment.Plan` and a RUNS folder, runs every task
+:func:`run_batch` takes a :class:`armtrack.tracker.experiments.experiment.Plan` and a RUNS folder, runs every task
 that is not done yet (a task is done when its folder holds ``result.json`` with status ``done``)
 in dependency order — limits and renders first, then stereo clouds, then the tracking runs — and
 then writes the summary (:func:`write_summary`). Layout of the RUNS folder::
@@ -56,11 +56,11 @@ from concurrent.futures import FIRST_COMPLETED, Future, wait
 from pathlib import Path
 from typing import Any
 
-from limits.fileio import atomic_write
+from armtrack.tracker.experiments.experiment import Plan, Task
+from armtrack.tracker.experiments.report_data import LEADING_COLUMNS, METRIC_COLUMNS
+from armtrack.tracker.experiments.report_data import TIMING_COLUMNS as _TIMING_VALUE_COLUMNS
 
-from .experiment import Plan, Task
-from .report_data import LEADING_COLUMNS, METRIC_COLUMNS
-from .report_data import TIMING_COLUMNS as _TIMING_VALUE_COLUMNS
+from armtrack.fileio import atomic_write
 
 __all__ = [
     "BACKENDS",
@@ -85,7 +85,7 @@ BACKENDS = ("local", "ray")
 
 #: Label columns of ``summary.csv`` after ``run_id``; the metric columns (``METRIC_COLUMNS``,
 #: copied from each run's ``metrics.json``) come after ``status``: the contract that
-#: :mod:`tracker.report_data` reads.
+#: :mod:`armtrack.tracker.experiments.report_data` reads.
 LABEL_COLUMNS = LEADING_COLUMNS[1:]
 #: Columns of ``timings.csv``.
 TIMING_COLUMNS = ("run_id", "scene", "setting", *_TIMING_VALUE_COLUMNS)
@@ -120,10 +120,11 @@ def _init_worker(threads: int) -> None:
 
 
 def _run_limits(spec: Mapping[str, Any], out: Path, runs: Path) -> dict[str, Any]:
-    from limits.cli import fit_files
-    from limits.config import load_config, save_config
-    from limits.model import LimitsConfig
-    from limits.synth import SubjectROM, write_synthetic_subject
+    from armtrack.limits.cli import fit_files
+    from armtrack.limits.model import LimitsConfig
+    from armtrack.limits.synth import SubjectROM, write_synthetic_subject
+
+    from armtrack.config import load_config, save_config
 
     rom = load_config(SubjectROM, spec["subject"])
     cfg = load_config(LimitsConfig, spec["config"])
@@ -146,7 +147,7 @@ def _run_limits(spec: Mapping[str, Any], out: Path, runs: Path) -> dict[str, Any
 
 
 def _run_render(spec: Mapping[str, Any], out: Path, runs: Path) -> dict[str, Any]:
-    from .scene import render_scene, scene_from_mapping
+    from armtrack.tracker.synthetic.scene import render_scene, scene_from_mapping
 
     scene = scene_from_mapping(spec["scene"])
     t0 = time.perf_counter()
@@ -160,25 +161,25 @@ def _in_runs(path: str, runs: Path) -> Path:
 
 
 def _run_clouds(spec: Mapping[str, Any], out: Path, runs: Path) -> dict[str, Any]:
-    from limits.config import load_config
+    from armtrack.tracker.sensing.pointcloud import write_scene_clouds
+    from armtrack.tracker.sensing.stereo import StereoConfig
 
-    from .pointcloud import write_scene_clouds
-    from .stereo import StereoConfig
+    from armtrack.config import load_config
 
     cfg = load_config(StereoConfig, spec["stereo"])
     return write_scene_clouds(_in_runs(spec["scene_dir"], runs), out, cfg, spec["frames"])
 
 
 def _run_track(spec: Mapping[str, Any], out: Path, runs: Path) -> dict[str, Any]:
-    from limits.config import load_config
+    from armtrack.tracker.fitting.sequence import TrackConfig, track_scene
 
-    from .track import TrackConfig, track_scene
+    from armtrack.config import load_config
 
     cfg = load_config(TrackConfig, spec["track"])
     model = None
     model_path = spec.get("limits_model")
     if model_path is not None:
-        from limits.model import JointLimitModel
+        from armtrack.limits.model import JointLimitModel
 
         model = JointLimitModel.load(_in_runs(model_path, runs), side="right")
     run = track_scene(
@@ -229,7 +230,7 @@ def read_result(folder: str | Path) -> dict[str, Any] | None:
 def execute_task(
     task: Mapping[str, Any], runs_dir: str, threads: int = 1, attempt: int = 1
 ) -> dict[str, Any]:
-    """Run one task (a :meth:`tracker.experiment.Task.to_dict`) into its folder; never raises.
+    """Run one task (a :meth:`armtrack.tracker.experiments.experiment.Task.to_dict`) into its folder; never raises.
 
     The same function runs in a local worker process and as a Ray task.
 
@@ -252,13 +253,15 @@ def execute_task(
     logging.captureWarnings(True)
     status, error, tb, info = "done", None, None, {}
     try:
-        logging.getLogger("tracker.batch").info(
+        logging.getLogger("armtrack.tracker.experiments.batch").info(
             "task %s (%s), attempt %d, %d thread(s)", task["id"], task["kind"], attempt, threads
         )
         info = _RUNNERS[task["kind"]](task["spec"], partial, runs)
     except Exception as err:
         status, error, tb = "failed", _one_line(err), traceback.format_exc()
-        logging.getLogger("tracker.batch").error("task %s failed:\n%s", task["id"], tb)
+        logging.getLogger("armtrack.tracker.experiments.batch").error(
+            "task %s failed:\n%s", task["id"], tb
+        )
         for p in partial.iterdir():  # a failed task keeps only its log and result
             if p.name != "run.log":
                 shutil.rmtree(p) if p.is_dir() else p.unlink()
@@ -285,7 +288,7 @@ def _result_doc(
     seconds: float,
     info: Mapping[str, Any],
 ) -> dict[str, Any]:
-    from .experiment import code_version
+    from armtrack.tracker.experiments.experiment import code_version
 
     return {
         "format": "armtrack-batch-task",
@@ -484,7 +487,7 @@ def run_batch(
     """Run every task of ``plan`` that is not done yet, then write the summary.
 
     Args:
-        plan: the experiment's tasks (:func:`tracker.experiment.plan_experiment`).
+        plan: the experiment's tasks (:func:`armtrack.tracker.experiments.experiment.plan_experiment`).
         runs_dir: the RUNS folder (created; see the module docstring).
         backend: ``local`` (process pool) or ``ray``.
         address: the Ray cluster (``ray``), e.g. ``"auto"`` or ``"ray://host:10001"``; default a
@@ -780,7 +783,7 @@ def _write_csv(path: Path, header: Sequence[str], rows: Sequence[Sequence[str]])
 def write_summary(plan: Plan | Mapping[str, Any], runs_dir: str | Path) -> Path:
     """Write ``RUNS/summary.csv`` and ``RUNS/timings.csv`` from the run folders (atomically).
 
-    ``plan`` is a :class:`~tracker.experiment.Plan` or the content of ``RUNS/plan.json``.
+    ``plan`` is a :class:`armtrack.tracker.experiments.experiment.Plan` or the content of ``RUNS/plan.json``.
     The summary holds only deterministic values (labels, status, metrics, errors), so the same
     experiment gives the same file whatever the backend or the interruptions; the seconds go to
     ``timings.csv``.

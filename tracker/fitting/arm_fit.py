@@ -3,11 +3,11 @@
 The model
 ---------
 Per frame the unknowns are the shoulder rotation ``q`` (unit quaternion (w, x, y, z), real part
-first, the upper-arm frame in the ISB thorax frame, as in :mod:`limits.frames`) and the elbow
+first, the upper-arm frame in the ISB thorax frame, as in :mod:`armtrack.limits.frames`) and the elbow
 flexion ``β`` (radians, any sign). The torso pose ``T_world_thorax`` and the segment sizes
-(:class:`tracker.body.ArmBody`) are known. The optimiser moves a rotation vector ``δ`` (radians)
+(:class:`armtrack.tracker.fitting.body.ArmBody`) are known. The optimiser moves a rotation vector ``δ`` (radians)
 in the upper-arm frame about a reference ``q₀`` (the warm start): ``q = q₀ ⊗ exp(δ)``, so
-``δ_x`` is a pure twist of the upper arm about itself. :func:`tracker.kinematics.forward_kinematics`
+``δ_x`` is a pure twist of the upper arm about itself. :func:`armtrack.tracker.fitting.kinematics.forward_kinematics`
 poses the arm; its surface is the union of the upper-arm and forearm capsules and the hand
 ellipsoid (:func:`surface_distance`).
 
@@ -38,7 +38,7 @@ objective, the best few are refined as one batch, and the lowest objective wins.
 
 What the shoulder prior costs: little more than nothing where it is 0. Its linearisation also
 returns the model's certified inside radius (every orientation that close is inside,
-:meth:`limits.model.JointLimitModel.inside_radius_rad`), and while the elements' steps stay
+:meth:`armtrack.limits.model.JointLimitModel.inside_radius_rad`), and while the elements' steps stay
 within it :func:`fit_arm` neither linearises the prior nor evaluates it at the trial poses (both
 exactly 0 there). Warm-started frames deep inside the range run at the unconstrained speed.
 
@@ -85,18 +85,22 @@ from typing import Literal
 
 import numpy as np
 import torch
-from pydantic import Field
-from pydantic.dataclasses import dataclass as pydantic_dataclass
-
-from limits.config import STRICT
-from limits.rotations import (
+from armtrack.limits.rotations import (
     canonical_quaternion,
     quaternion_multiply,
 )
+from armtrack.tracker.fitting.body import ArmBody
+from armtrack.tracker.fitting.kinematics import ArmPose, forward_kinematics
+from armtrack.tracker.fitting.surface import (
+    robust_kernel,
+    select_arm_points,
+    surface_distance,
+    torso_distance,
+)
+from pydantic import Field
+from pydantic.dataclasses import dataclass as pydantic_dataclass
 
-from .body import ArmBody
-from .kinematics import ArmPose, forward_kinematics
-from .surface import robust_kernel, select_arm_points, surface_distance, torso_distance
+from armtrack.config import STRICT
 
 __all__ = [
     "PRIOR_MODES",
@@ -190,7 +194,7 @@ class FitConfig:
     straight_below_deg: float = Field(15.0, ge=0.0)
     """When the previous frame's elbow is within this of straight (its twist was barely
     observable), the tracker also starts the fit from the warm start turned by
-    ``straight_twists_deg`` about the upper arm (see :func:`tracker.track.track_clouds`)."""
+    ``straight_twists_deg`` about the upper arm (see :func:`armtrack.tracker.fitting.sequence.track_clouds`)."""
     straight_twists_deg: tuple[float, ...] = (90.0, -90.0)
     """Extra twist hypotheses near a straight elbow, degrees (empty: none)."""
     straight_twist_fractions: tuple[float, ...] = (1.0,)
@@ -224,7 +228,7 @@ class FitConfig:
 
 
 class ShoulderPrior:
-    """The shoulder prior ``model.penalty(q)`` of a :class:`limits.model.JointLimitModel`.
+    """The shoulder prior ``model.penalty(q)`` of a :class:`armtrack.limits.model.JointLimitModel`.
 
     A thin adapter over the model's unchecked fast path (``check=False``: no input validation, no
     synchronisation), which is what the fit's inner loop needs; the fit passes unit quaternions
@@ -249,7 +253,7 @@ class ShoulderPrior:
 
     def signed_residual_and_radius(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """:meth:`signed_residual` and the model's certified inside radius ``(B,)`` (radians;
-        :meth:`limits.model.JointLimitModel.inside_radius_rad`) in one pass."""
+        :meth:`armtrack.limits.model.JointLimitModel.inside_radius_rad`) in one pass."""
         return self.model.penalty_residual(  # type: ignore[attr-defined,no-any-return]
             q, check=False, signed=True, return_inside_radius=True
         )
@@ -338,7 +342,7 @@ class ArmObjective:
         body: the arm's sizes.
         T_world_thorax: ``(4, 4)`` the known torso pose.
         cfg: weights, kernel and prior switches.
-        limits: a :class:`limits.model.JointLimitModel` (needed when the shoulder prior is on).
+        limits: a :class:`armtrack.limits.model.JointLimitModel` (needed when the shoulder prior is on).
         viewpoints_mm: ``(C, 3)`` camera centres, for the model → data term's visibility test.
 
     Raises:
@@ -757,7 +761,7 @@ def fit_arm(
 
     Where the prior is certainly 0 it is not evaluated at all: at the start and with each
     linearisation of the prior the model also returns its certified inside radius
-    (:meth:`limits.model.JointLimitModel.inside_radius_rad`); an element keeps that budget less
+    (:meth:`armtrack.limits.model.JointLimitModel.inside_radius_rad`); an element keeps that budget less
     the rotations it has taken since (a step ``δ`` turns the shoulder by at most ``|δ|``), and
     while every element's step stays within its budget the iteration needs neither the prior's
     linearisation nor its value at the trial poses — both exactly 0, so the iterates are those of
@@ -947,7 +951,7 @@ def search_initial_pose(objective: ArmObjective) -> FitResult:
     the winner). Without priors a pose and its half-turned twin score the same; the tie goes to
     whichever the grid lists first.
     """
-    from limits.synth.subject import compose_swing_twist
+    from armtrack.limits.synth.subject import compose_swing_twist
 
     cfg = objective.cfg
     el, pl, tw, fl = (

@@ -37,8 +37,8 @@ import numpy as np
 import torch
 from pydantic.dataclasses import dataclass as pydantic_dataclass
 
-from limits.config import STRICT, ConfigError, load_config
-from limits.fileio import atomic_write
+from armtrack.config import STRICT, ConfigError, load_config
+from armtrack.fileio import atomic_write
 
 __all__ = [
     "CalibrationError",
@@ -236,7 +236,7 @@ class Camera:
         """
         from kornia.geometry.calibration import distort_points
 
-        from limits._checks import as_float_tensor, check_last_dims, flatten_batch
+        from armtrack.checks import as_float_tensor, check_last_dims, flatten_batch
 
         is_torch = isinstance(points_world, torch.Tensor)
         p = as_float_tensor(

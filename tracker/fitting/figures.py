@@ -7,7 +7,7 @@
 * :func:`comparison_figure` — with and without limits side by side (the seed paper's Figure 4):
   one camera's image of chosen frames with both fits drawn, and both twist-error curves.
 
-World points are projected by :meth:`tracker.cameras.Camera.project` (with distortion).
+World points are projected by :meth:`armtrack.tracker.sensing.cameras.Camera.project` (with distortion).
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from limits.fileio import atomic_write
+from armtrack.fileio import atomic_write
 
 __all__ = ["arm_outline_world", "comparison_figure", "flexion_side_world", "write_track_figures"]
 
@@ -53,7 +53,7 @@ def arm_outline_world(
 
     Args:
         pose: a record with ``shoulder_mm``, ``elbow_mm``, ``wrist_mm``.
-        body: the :class:`tracker.body.ArmBody`.
+        body: the :class:`armtrack.tracker.fitting.body.ArmBody`.
         n: points per circle.
 
     Returns:

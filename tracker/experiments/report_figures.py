@@ -1,6 +1,6 @@
-"""The figures of the experiment report (:func:`tracker.report.build_report`).
+"""The figures of the experiment report (:func:`armtrack.tracker.experiments.report.build_report`).
 
-Each figure function takes the parsed :class:`~tracker.report_data.Runs` and the settings in
+Each figure function takes the parsed :class:`armtrack.tracker.experiments.report_data.Runs` and the settings in
 report order (baseline first) and returns PNG bytes, or None when there is nothing to draw.
 matplotlib is imported inside the functions (Agg backend), never at import time; the PNGs carry no
 timestamp or software metadata, so redrawing the same runs gives identical bytes.
@@ -14,8 +14,7 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-
-from tracker.report_data import STAGES, Runs, nanmean
+from armtrack.tracker.experiments.report_data import STAGES, Runs, nanmean
 
 __all__ = ["errors_figure", "inverted_figure", "speed_figure", "twist_figure"]
 

@@ -1,7 +1,7 @@
 """Arm motions from keyframes: shoulder orientation + elbow flexion, interpolated per frame.
 
 A keyframe gives the shoulder rotation (in the ISB thorax frame, X forward, Y up, Z right; the
-convention of :mod:`limits.frames`) either as a quaternion ``(w, x, y, z)``, real part first, or
+convention of :mod:`armtrack.limits.frames`) either as a quaternion ``(w, x, y, z)``, real part first, or
 in the **swing–twist** convention ``(elevation_deg, plane_deg, twist_deg)``:
 
 * the humerus direction ``d`` has elevation ``θ`` (the angle from hanging, ``−Y``) in the plane
@@ -12,9 +12,9 @@ in the **swing–twist** convention ``(elevation_deg, plane_deg, twist_deg)``:
   long axis (the local ``x``, the humerus). With the arm hanging and the forearm forward, positive
   ``τ`` swings the forearm out to the right (external rotation of a right arm).
 
-``(0, φ, 0)`` is :data:`limits.frames.REST_ROTATION` for every ``φ``.
+``(0, φ, 0)`` is :data:`armtrack.limits.frames.REST_ROTATION` for every ``φ``.
 
-Interpolation between consecutive keyframes: the shoulder by :func:`limits.rotations.slerp`
+Interpolation between consecutive keyframes: the shoulder by :func:`armtrack.limits.rotations.slerp`
 (the shorter arc; put an extra keyframe in to turn by more than 180°), the elbow flexion
 linearly, both driven by the same eased parameter ``s = ease(u)``, ``u`` the fraction of the
 segment's frames. Easings: ``"linear"`` (``s = u``: constant speed, kinks at keyframes) and
@@ -36,13 +36,8 @@ from dataclasses import dataclass as std_dataclass
 from typing import Literal
 
 import torch
-from pydantic import Field, model_validator
-from pydantic.dataclasses import dataclass
-
-from limits._checks import as_float_tensor, check_last_dims
-from limits.config import STRICT
-from limits.frames import REST_ROTATION
-from limits.rotations import (
+from armtrack.limits.frames import REST_ROTATION
+from armtrack.limits.rotations import (
     axis_angle_to_quaternion,
     canonical_quaternion,
     matrix_to_quaternion,
@@ -51,6 +46,11 @@ from limits.rotations import (
     sign_consistent,
     slerp,
 )
+from pydantic import Field, model_validator
+from pydantic.dataclasses import dataclass
+
+from armtrack.checks import as_float_tensor, check_last_dims
+from armtrack.config import STRICT
 
 __all__ = [
     "EASINGS",

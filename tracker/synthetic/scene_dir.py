@@ -14,7 +14,7 @@ Layout (a contract: the stereo and tracking code read it)::
 ``truth.json`` holds ``format``, ``version``, ``units``, ``conventions`` (quaternion order, the
 frames involved, axes), ``fps`` and ``frames``: a list sorted by frame, each with ``frame``,
 ``time_s``, ``shoulder_quaternion_wxyz`` (the shoulder rotation in the ISB thorax frame, as
-:func:`limits.frames_from_markers` returns it), ``elbow_flexion_deg``, ``swing_twist_deg``,
+:func:`armtrack.limits.frames_from_markers` returns it), ``elbow_flexion_deg``, ``swing_twist_deg``,
 ``shoulder_mm``, ``elbow_mm``, ``wrist_mm``, ``hand_mm`` (world) and ``T_world_thorax`` (4×4).
 
 Every file is written atomically (a temporary file renamed into place), so a frame whose files
@@ -39,10 +39,9 @@ from typing import Any
 
 import cv2
 import numpy as np
+from armtrack.tracker.sensing.cameras import CalibrationError, Rig, read_calibration
 
-from limits.fileio import atomic_write
-
-from .cameras import CalibrationError, Rig, read_calibration
+from armtrack.fileio import atomic_write
 
 __all__ = [
     "DEPTH_SCALE_PER_MM",
@@ -203,7 +202,7 @@ class SceneDir:
 
         Args:
             frame: the frame index.
-            views: camera name → :class:`tracker.render.View` (``rgb`` (H, W, 3) uint8 RGB,
+            views: camera name → :class:`armtrack.tracker.synthetic.render.View` (``rgb`` (H, W, 3) uint8 RGB,
                 ``depth_mm`` (H, W) float32 mm, ``part_id`` (H, W) uint8).
             depth: write the depth PNGs.
             labels: write the label PNGs.
@@ -266,7 +265,7 @@ class SceneDir:
     ) -> None:
         """Write ``truth.json`` atomically, merged with the frames already there (new ones win).
 
-        ``scene_fingerprint`` (:meth:`tracker.scene.Scene.fingerprint`) records which scene the
+        ``scene_fingerprint`` (:meth:`armtrack.tracker.synthetic.scene.Scene.fingerprint`) records which scene the
         frames belong to, so that a later render can tell stale frames from finished ones.
         """
         by_frame: dict[int, Mapping[str, Any]] = {}

@@ -1,20 +1,20 @@
 """The articulated arm body: segment sizes (mm) and the shapes the renderer draws.
 
-Coordinate conventions (the ones of :mod:`limits.frames`, written down there once):
+Coordinate conventions (the ones of :mod:`armtrack.limits.frames`, written down there once):
 
 * **Thorax frame** — the ISB thorax frame: origin at IJ (the incisura jugularis, top of the
   sternum), **X forward**, **Y up**, **Z right**. Every offset below is in this frame, in mm.
   ``T_world_thorax`` (4×4, mm) places it in the world; it comes from the scene.
 * **Upper-arm frame** — columns ``a1`` (shoulder → elbow), ``a2`` (the elbow's hinge axis),
   ``a3 = a1 × a2``; its rotation relative to the thorax is the shoulder rotation
-  (:func:`limits.frames_from_markers`). The upper-arm capsule runs along its local ``+x``.
+  (:func:`armtrack.limits.frames_from_markers`). The upper-arm capsule runs along its local ``+x``.
 * **Forearm frame** — the upper-arm frame turned by the elbow flexion ``β`` about ``+y``; the
   forearm capsule and the hand run along its local ``+x``, which is
   ``R_upper · (cos β, 0, −sin β)``. The hand's thickness is along the hinge axis ``+y`` (palm
   facing the body with the forearm pointing forward from a hanging arm).
 
 Only a right arm is modelled (left arms are mirrored into the right-arm convention in
-:mod:`limits`). Part ids, shared with the renderer's label images: 0 background, 1 torso
+:mod:`armtrack.limits`). Part ids, shared with the renderer's label images: 0 background, 1 torso
 (with neck and head), 2 upper arm, 3 forearm, 4 hand.
 
 Example:
@@ -32,11 +32,11 @@ import numpy as np
 from pydantic import Field
 from pydantic.dataclasses import dataclass
 
-from limits.config import STRICT, load_config
+from armtrack.config import STRICT, load_config
 
 if TYPE_CHECKING:  # the renderer is imported lazily: body sizes need no OpenCV
-    from .kinematics import ArmPose
-    from .render import Primitive
+    from armtrack.tracker.fitting.kinematics import ArmPose
+    from armtrack.tracker.synthetic.render import Primitive
 
 __all__ = [
     "PART_BACKGROUND",
@@ -172,11 +172,11 @@ def body_primitives(pose: ArmPose, body: ArmBody) -> list[Primitive]:
     """The renderer's primitives for one posed body.
 
     Args:
-        pose: an unbatched :class:`tracker.kinematics.ArmPose` (every field without batch dims).
+        pose: an unbatched :class:`armtrack.tracker.fitting.kinematics.ArmPose` (every field without batch dims).
         body: the sizes the pose was computed with.
 
     Returns:
-        :class:`tracker.render.Primitive` s in world mm: the torso ellipsoid, shoulder-girdle
+        :class:`armtrack.tracker.synthetic.render.Primitive` s in world mm: the torso ellipsoid, shoulder-girdle
         capsule, neck capsule and head sphere (part 1; neck and head when ``body.head`` is set), the upper-arm capsule (2), the forearm
         capsule (3) and the hand ellipsoid (4). Capsules run along their local ``+x`` from the
         origin, with ``size = (radius, length)``.
@@ -189,7 +189,7 @@ def body_primitives(pose: ArmPose, body: ArmBody) -> list[Primitive]:
             f"pose: expected an unbatched ArmPose (shoulder_mm of shape (3,)), got shape "
             f"{tuple(pose.shoulder_mm.shape)}; pick one element first, e.g. pose[i]"
         )
-    from .render import Primitive
+    from armtrack.tracker.synthetic.render import Primitive
 
     def a(t: object) -> np.ndarray:
         return np.asarray(t.detach().cpu().numpy() if hasattr(t, "detach") else t, dtype=np.float64)

@@ -1,21 +1,21 @@
 """Tracking a sequence: clouds in, one fitted arm pose per frame out, with metrics against truth.
 
-:func:`track_clouds` runs :func:`tracker.fit.fit_arm` frame after frame, each frame warm-started
+:func:`track_clouds` runs :func:`armtrack.tracker.fitting.arm_fit.fit_arm` frame after frame, each frame warm-started
 from the previous result (after the optional clamp into the valid set, see
-:class:`~tracker.fit.FitConfig`). The first frame is initialised from the scene's truth or by
-:func:`tracker.fit.search_initial_pose` (``FitConfig.init``); a frame with fewer than
+:class:`armtrack.tracker.fitting.arm_fit.FitConfig`). The first frame is initialised from the scene's truth or by
+:func:`armtrack.tracker.fitting.arm_fit.search_initial_pose` (``FitConfig.init``); a frame with fewer than
 ``min_points`` arm points gets status ``no_data`` and carries the previous pose over; after a
 ``diverged`` frame the next one is initialised again by search. Nothing raises mid-sequence.
 
-:func:`track_scene` does the same for a rendered scene folder (:mod:`tracker.scene_dir`): the
-clouds come from :func:`tracker.pointcloud.frame_point_cloud` (cached as ``OUT/clouds/*.ply``) or
+:func:`track_scene` does the same for a rendered scene folder (:mod:`armtrack.tracker.synthetic.scene_dir`): the
+clouds come from :func:`armtrack.tracker.sensing.pointcloud.frame_point_cloud` (cached as ``OUT/clouds/*.ply``) or
 from a folder written by ``armtrack stereo``; it writes ``OUT/poses.json``, ``OUT/metrics.json``
 (when the scene has truth), the resolved ``OUT/track_config.yaml`` and the figures.
 
 Metrics (:func:`sequence_metrics`): the **twist error** is ``|τ(est) − τ(true)|`` wrapped to
-``[0°, 180°]``, with ``τ`` the twist of :func:`limits.synth.decompose_swing_twist`; a frame is
+``[0°, 180°]``, with ``τ`` the twist of :func:`armtrack.limits.synth.decompose_swing_twist`; a frame is
 **inverted** when its twist error exceeds 90° or its estimated elbow flexion is negative (the
-half-turned solution of the module docstring of :mod:`tracker.fit`). Joint errors are Euclidean
+half-turned solution of the module docstring of :mod:`armtrack.tracker.fitting.arm_fit`). Joint errors are Euclidean
 distances in mm in the world.
 
 :func:`synthetic_arm_cloud` samples a cloud from the true body surface (arm and torso, noise and
@@ -36,16 +36,21 @@ from typing import Any
 
 import numpy as np
 import torch
+from armtrack.tracker.fitting.arm_fit import (
+    ArmObjective,
+    FitConfig,
+    fit_arm,
+    search_initial_pose,
+    select_arm_points,
+)
+from armtrack.tracker.fitting.body import ArmBody
+from armtrack.tracker.fitting.kinematics import forward_kinematics
+from armtrack.tracker.sensing.stereo import StereoConfig
 from pydantic import Field
 from pydantic.dataclasses import dataclass as pydantic_dataclass
 
-from limits.config import STRICT, config_to_dict, save_config
-from limits.fileio import atomic_write
-
-from .body import ArmBody
-from .fit import ArmObjective, FitConfig, fit_arm, search_initial_pose, select_arm_points
-from .kinematics import forward_kinematics
-from .stereo import StereoConfig
+from armtrack.config import STRICT, config_to_dict, save_config
+from armtrack.fileio import atomic_write
 
 __all__ = [
     "POSES_FORMAT",
@@ -91,7 +96,7 @@ class TrackConfig:
 class FramePose:
     """The tracker's answer for one frame (units in the names; quaternion (w, x, y, z)).
 
-    ``status`` is one of :data:`tracker.fit.STATUSES`; ``no_data`` frames carry the previous pose
+    ``status`` is one of :data:`armtrack.tracker.fitting.arm_fit.STATUSES`; ``no_data`` frames carry the previous pose
     (NaN when there is none). ``limit_field`` is ``model.field(q)`` (``>= 1`` inside the learned
     range; NaN without a model).
     """
@@ -147,7 +152,7 @@ class FramePose:
 
 def twist_deg(q: np.ndarray | torch.Tensor) -> np.ndarray:
     """Twist angles in degrees ``(...)`` of shoulder quaternions ``(..., 4)`` (w, x, y, z)."""
-    from limits.synth import decompose_swing_twist
+    from armtrack.limits.synth import decompose_swing_twist
 
     return decompose_swing_twist(torch.as_tensor(np.asarray(q, dtype=np.float64)))[2].numpy()
 
@@ -169,7 +174,7 @@ class SequenceTracker:
     Args:
         body: the arm's sizes.
         cfg: the per-frame fit.
-        limits: the :class:`limits.model.JointLimitModel` (needed by the shoulder prior and the
+        limits: the :class:`armtrack.limits.model.JointLimitModel` (needed by the shoulder prior and the
             clamp; also reports ``limit_field``).
         viewpoints_mm: ``(C, 3)`` camera centres (the model → data term's visibility test).
         truth_init: ``(shoulder quaternion (4,), elbow flexion in degrees)`` of the first frame,
@@ -322,7 +327,7 @@ def _fit_warm(obj: ArmObjective, q: torch.Tensor, b: torch.Tensor, cfg: FitConfi
     impossible start only spends iterations crawling back to the boundary (on the inverted arm
     such starts took up to 10 iterations to end where the warm start did).
     """
-    from limits.rotations import axis_angle_to_quaternion, quaternion_multiply
+    from armtrack.limits.rotations import axis_angle_to_quaternion, quaternion_multiply
 
     starts_q, starts_b = [q], [b]
     if abs(math.degrees(float(b))) < cfg.straight_below_deg and cfg.straight_twists_deg:
@@ -355,7 +360,7 @@ def _fit_warm(obj: ArmObjective, q: torch.Tensor, b: torch.Tensor, cfg: FitConfi
 
 
 def terms_outside(res: Any) -> float:
-    """The shoulder prior of a one-element :class:`~tracker.fit.FitResult` (> 0: outside the range)."""
+    """The shoulder prior of a one-element :class:`armtrack.tracker.fitting.arm_fit.FitResult` (> 0: outside the range)."""
     return float(res.terms.shoulder_prior.reshape(-1)[0])
 
 
@@ -405,7 +410,7 @@ def sequence_metrics(
     inverted_twist_deg: float = 90.0,
     min_flexion_for_twist_deg: float = 30.0,
 ) -> dict[str, Any]:
-    """Errors of tracked poses against a scene's truth (:class:`tracker.scene_dir.SceneTruth`).
+    """Errors of tracked poses against a scene's truth (:class:`armtrack.tracker.synthetic.scene_dir.SceneTruth`).
 
     Returns:
         ``frames``, ``inverted_fraction``, ``inverted_frames``, ``twist_error_deg_median`` /
@@ -597,9 +602,14 @@ def track_scene(
     Raises:
         tracker.scene_dir.SceneDirError: unreadable calibration, missing images or clouds.
     """
-    from .pointcloud import FusedCloud, frame_point_cloud, read_ply, write_ply
-    from .scene import load_scene
-    from .scene_dir import SceneDir, SceneDirError
+    from armtrack.tracker.sensing.pointcloud import (
+        FusedCloud,
+        frame_point_cloud,
+        read_ply,
+        write_ply,
+    )
+    from armtrack.tracker.synthetic.scene import load_scene
+    from armtrack.tracker.synthetic.scene_dir import SceneDir, SceneDirError
 
     sd = SceneDir(scene_dir)
     out = Path(out_dir)
@@ -691,7 +701,7 @@ def track_scene(
     if metrics is not None:
         _write_json(out / "metrics.json", metrics)
     if cfg.figures:
-        from .figures import write_track_figures
+        from armtrack.tracker.fitting.figures import write_track_figures
 
         write_track_figures(out, sd, rig, body, poses, truth, metrics, cfg, T_default)
     return TrackRun(poses=poses, metrics=metrics, out_dir=out, stereo_time_s=stereo_time)
@@ -754,7 +764,7 @@ def compare_with_without_limits(
 
     The two runs share the clouds and differ only in ``fit.prior``. With ``cache_clouds`` (the
     default) the clouds are computed first, in a stereo pass of their own, into ``OUT/clouds``
-    (:func:`tracker.pointcloud.write_scene_clouds`), and both runs read them: neither run's fit
+    (:func:`armtrack.tracker.sensing.pointcloud.write_scene_clouds`), and both runs read them: neither run's fit
     times then hold stereo work (interleaved with OpenCV's threads, a fit ran ~20% slower).
     Without it each run computes its own clouds. Writes ``OUT/with_limits/`` and
     ``OUT/without_limits/`` (each a :func:`track_scene` output folder with its resolved
@@ -767,9 +777,9 @@ def compare_with_without_limits(
         ``{"with_limits": TrackRun, "without_limits": TrackRun, "metrics": dict | None,
         "figures": [paths]}``.
     """
-    from .figures import _errors_figure, comparison_figure
-    from .scene import load_scene
-    from .scene_dir import SceneDir
+    from armtrack.tracker.fitting.figures import _errors_figure, comparison_figure
+    from armtrack.tracker.synthetic.scene import load_scene
+    from armtrack.tracker.synthetic.scene_dir import SceneDir
 
     cfg = TrackConfig() if cfg is None else cfg
     out = Path(out_dir)
@@ -777,7 +787,7 @@ def compare_with_without_limits(
     off = _with_prior(cfg, "none")
     clouds_dir = None
     if on.cache_clouds:
-        from .pointcloud import write_scene_clouds
+        from armtrack.tracker.sensing.pointcloud import write_scene_clouds
 
         clouds_dir = out / "clouds"
         sd = SceneDir(scene_dir)
@@ -850,7 +860,7 @@ def compare_with_without_limits(
 def _frames_to_track(sd: Any, rig: Any, frames: Sequence[int] | None) -> list[int]:
     """The frames of scene folder ``sd`` (rig ``rig``) that :func:`track_scene` tracks: those
     asked for that have images (all if None); none is an error."""
-    from .scene_dir import SceneDirError
+    from armtrack.tracker.synthetic.scene_dir import SceneDirError
 
     available = sd.frames(rig.names[0])
     todo = list(available if frames is None else [f for f in frames if f in set(available)])
@@ -860,7 +870,7 @@ def _frames_to_track(sd: Any, rig: Any, frames: Sequence[int] | None) -> list[in
 
 
 def _with_prior(cfg: TrackConfig, prior: str) -> TrackConfig:
-    from limits.config import load_config
+    from armtrack.config import load_config
 
     d = config_to_dict(cfg)
     d["fit"]["prior"] = prior

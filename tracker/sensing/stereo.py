@@ -1,6 +1,6 @@
 """Stereo pairs → world points: rectification, semi-global matching, consistency checks.
 
-Conventions are those of :mod:`tracker.cameras` (OpenCV camera frames, ``T_world_cam``, mm).
+Conventions are those of :mod:`armtrack.tracker.sensing.cameras` (OpenCV camera frames, ``T_world_cam``, mm).
 For a pair ``(left, right)`` :func:`calibrate_pair` runs ``cv2.stereoRectify`` (horizontal,
 ``CALIB_ZERO_DISPARITY``) and caches the ``initUndistortRectifyMap`` maps. The **rectified left
 frame** is the left camera frame rotated by ``R1`` (``p_rect = R1 p_left``); ``P1`` / ``P2`` are the
@@ -28,11 +28,10 @@ from typing import Literal
 
 import cv2
 import numpy as np
+from armtrack.tracker.sensing.cameras import Camera, Rig
 from pydantic.dataclasses import dataclass as pydantic_dataclass
 
-from limits.config import STRICT
-
-from .cameras import Camera, Rig
+from armtrack.config import STRICT
 
 __all__ = [
     "ARM_PART_IDS",

@@ -1,8 +1,8 @@
 """Fused, filtered world point clouds from all stereo pairs of a rig (open3d at the edge).
 
-Each pair of the rig is matched by :func:`tracker.stereo.match_pair` (which already drops points
-outside the region-of-interest box of :class:`~tracker.stereo.StereoConfig`); the world points of
-all pairs (mm, world frame of :mod:`tracker.cameras`) are concatenated and filtered: the ROI box
+Each pair of the rig is matched by :func:`armtrack.tracker.sensing.stereo.match_pair` (which already drops points
+outside the region-of-interest box of :class:`armtrack.tracker.sensing.stereo.StereoConfig`); the world points of
+all pairs (mm, world frame of :mod:`armtrack.tracker.sensing.cameras`) are concatenated and filtered: the ROI box
 again (a plain axis-aligned mask, for points given directly to :func:`filter_cloud`), then with
 open3d: voxel down-sampling (which also merges the pairs' overlapping points, averaging positions,
 colours and normals), statistical outlier removal, and normals (by default from each disparity
@@ -20,9 +20,8 @@ from pathlib import Path
 
 import numpy as np
 import open3d as o3d
-
-from .cameras import Rig
-from .stereo import PairResult, StereoConfig, match_pair, rig_pairs
+from armtrack.tracker.sensing.cameras import Rig
+from armtrack.tracker.sensing.stereo import PairResult, StereoConfig, match_pair, rig_pairs
 
 __all__ = [
     "FusedCloud",
@@ -230,7 +229,7 @@ def write_scene_clouds(
     times hold no stereo and runs that share the clouds are timed alike.
 
     Args:
-        scene_dir: a scene folder (:class:`tracker.scene_dir.SceneDir`).
+        scene_dir: a scene folder (:class:`armtrack.tracker.synthetic.scene_dir.SceneDir`).
         out_dir: where the PLY files go (created).
         cfg: stereo and filter parameters (defaults when ``None``).
         frames: the frames (default: every frame with images).
@@ -241,7 +240,7 @@ def write_scene_clouds(
     Raises:
         tracker.scene_dir.SceneDirError: unreadable calibration or missing images.
     """
-    from .scene_dir import SceneDir
+    from armtrack.tracker.synthetic.scene_dir import SceneDir
 
     sd = SceneDir(scene_dir)
     rig = sd.rig()

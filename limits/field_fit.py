@@ -1,10 +1,10 @@
 """Fitting the blobby implicit surface to a quaternion field (Herda et al. §4, and beyond).
 
-Two methods, both on chart points (see :mod:`limits.chart`), both deterministic for a seed:
+Two methods, both on chart points (see :mod:`armtrack.limits.chart`), both deterministic for a seed:
 
 ``paper``
     The seed paper's method: boundary points by overlapping angular sectors
-    (:func:`limits.boundary.stereoradian_boundary`); one primitive at the centre of mass; energy
+    (:func:`armtrack.limits.boundary.stereoradian_boundary`); one primitive at the centre of mass; energy
     ``E = mean (f − iso)² + α·mean e² + β·mean |c − c̄|²`` over the boundary points; repeated
     subdivision into 6 of the primitive with the worst local error; cleaning (radius > 1, centre
     farther than 1 from the centre of mass, or fewer than ``min_points`` boundary points — lengths
@@ -23,7 +23,7 @@ Two methods, both on chart points (see :mod:`limits.chart`), both deterministic 
     vertices are still missed, and the held-out vertices' error picks the round to keep
     (validation stopping).
 
-Both return a :class:`limits.field.BlobField` and a JSON-friendly report.
+Both return a :class:`armtrack.limits.field.BlobField` and a JSON-friendly report.
 """
 
 from __future__ import annotations
@@ -35,11 +35,11 @@ from typing import Any, Literal
 
 import torch
 import torch.nn.functional as F
+from armtrack.limits.boundary import stereoradian_boundary
+from armtrack.limits.field import BlobField, _activations, blob_level
 from pydantic.dataclasses import dataclass
 
-from .boundary import stereoradian_boundary
-from .config import STRICT
-from .field import BlobField, _activations, blob_level
+from armtrack.config import STRICT
 
 __all__ = ["GuidedFitConfig", "PaperFitConfig", "fit_guided", "fit_paper"]
 

@@ -2,7 +2,7 @@
 
 An experiment names the scenes (a list, and/or a generator: motions × rigs × noise levels ×
 seeds), the settings to compare (a list of named override sets and/or a grid of dotted keys of
-:class:`tracker.track.TrackConfig`) and the joint-limit model (a model file, or a synthetic
+:class:`armtrack.tracker.fitting.sequence.TrackConfig`) and the joint-limit model (a model file, or a synthetic
 subject to fit one from). :func:`plan_experiment` validates all of it *before anything runs* —
 every scene file loads, every scene folder has its calibration and images, every resolved track
 config validates, the model loads — and expands it into :class:`Task` objects:
@@ -49,7 +49,8 @@ from typing import Annotated, Any, Literal
 from pydantic import Field, model_validator
 from pydantic.dataclasses import dataclass as pydantic_dataclass
 
-from limits.config import STRICT, ConfigError, config_to_dict, load_config
+from armtrack.config import STRICT, ConfigError, config_to_dict, load_config
+from armtrack.resources import package_dirs, resolve_path
 
 __all__ = [
     "EXPERIMENT_KEYS",
@@ -66,7 +67,6 @@ __all__ = [
     "plan_experiment",
 ]
 
-REPO_ROOT = Path(__file__).resolve().parents[1]
 
 _NAME = r"^[A-Za-z0-9][A-Za-z0-9_.=+-]*$"
 
@@ -104,7 +104,7 @@ class LimitsSource:
     noise_mm: Annotated[float, Field(ge=0.0)] = 1.5
     """Marker noise of the trials (mm)."""
     set: dict[str, Any] = dataclasses.field(default_factory=dict)
-    """Overrides of the fit's :class:`limits.model.LimitsConfig`, dotted keys → values."""
+    """Overrides of the fit's :class:`armtrack.limits.model.LimitsConfig`, dotted keys → values."""
 
     @model_validator(mode="after")
     def _one(self) -> LimitsSource:
@@ -122,7 +122,7 @@ class SceneSource:
     file: str | None = None
     """A scene YAML (``sample_scenes/*/scene.yaml``), rendered on demand."""
     set: dict[str, Any] = dataclasses.field(default_factory=dict)
-    """Overrides of the scene file (dotted keys of :class:`tracker.scene.SceneConfig`)."""
+    """Overrides of the scene file (dotted keys of :class:`armtrack.tracker.synthetic.scene.SceneConfig`)."""
     name: Annotated[str, Field(pattern=_NAME)] | None = None
     """Label of the scene in the results (default: the scene's name)."""
     frames: str | None = None
@@ -157,7 +157,7 @@ class SceneGrid:
 
 @pydantic_dataclass(config=STRICT)
 class Setting:
-    """A named set of tracking overrides (dotted keys of :class:`tracker.track.TrackConfig`)."""
+    """A named set of tracking overrides (dotted keys of :class:`armtrack.tracker.fitting.sequence.TrackConfig`)."""
 
     name: Annotated[str, Field(pattern=_NAME)]
     """Label of the setting in the results."""
@@ -269,12 +269,12 @@ def code_version() -> str:
 
     Part of every task id, so results computed by other code are never mistaken for current ones.
     """
-    from limits import __version__
+    from armtrack.limits import __version__
 
     h = hashlib.sha256()
-    for pkg in ("limits", "tracker"):
-        for p in sorted((REPO_ROOT / pkg).rglob("*.py")):
-            h.update(p.relative_to(REPO_ROOT).as_posix().encode())
+    for pkg, folder in package_dirs().items():
+        for p in sorted(folder.rglob("*.py")):
+            h.update(f"{pkg}/{p.relative_to(folder).as_posix()}".encode())
             h.update(p.read_bytes())
     return f"{__version__}+{h.hexdigest()[:12]}"
 
@@ -328,20 +328,8 @@ def load_experiment(path: str | Path) -> ExperimentConfig:
 
 
 def _resolve(path: str, what: str, source: Path | None, *, folder: bool = False) -> Path:
-    p = Path(path).expanduser()
-    tried = [p] if p.is_absolute() else []
-    if not p.is_absolute():
-        if source is not None:
-            tried.append(source.parent / p)
-        tried.append(REPO_ROOT / p)
-    for t in tried:
-        if t.is_dir() if folder else t.is_file():
-            return t.resolve()
-    kind = "folder" if folder else "file"
-    raise ConfigError(
-        f"{what}: {kind} {path!r} not found (tried {', '.join(str(t) for t in tried)}); give a "
-        "path relative to the experiment file or the repository root"
-    )
+    bases = [source.parent] if source is not None else []
+    return resolve_path(path, what, bases, folder=folder)
 
 
 def _as_overrides(values: Mapping[str, Any]) -> list[str]:
@@ -394,8 +382,8 @@ class _SceneEntry:
 
 
 def _scene_entries(exp: ExperimentConfig, source: Path | None) -> list[_SceneEntry]:
-    from .scene import load_scene
-    from .scene_dir import SceneDir, SceneDirError
+    from armtrack.tracker.synthetic.scene import load_scene
+    from armtrack.tracker.synthetic.scene_dir import SceneDir, SceneDirError
 
     entries: list[_SceneEntry] = []
     code = code_version()
@@ -529,8 +517,8 @@ def _scene_name(path: Path) -> str:
 
 def _limits_task(exp: ExperimentConfig, source: Path | None) -> tuple[Task | None, str | None]:
     """The limits task (or ``None`` for a given model file) and the model's path."""
-    from limits.model import JointLimitModel, LimitsConfig, ModelFileError
-    from limits.synth import SubjectROM
+    from armtrack.limits.model import JointLimitModel, LimitsConfig, ModelFileError
+    from armtrack.limits.synth import SubjectROM
 
     src = exp.limits
     if src is None:
@@ -576,7 +564,7 @@ def plan_experiment(exp: ExperimentConfig, source: str | Path | None = None) -> 
             does not load, or a prior that needs a model when the experiment has none — one
             message naming the part of the experiment and the fix.
     """
-    from .track import TrackConfig
+    from armtrack.tracker.fitting.sequence import TrackConfig
 
     src = Path(source).resolve() if source is not None else None
     code = code_version()

@@ -2,7 +2,7 @@
 
 A scene is a list of :class:`Primitive` (capsules, ellipsoids, spheres, boxes) in world
 millimetres, plus an optional textured background (a back wall and a floor). Each camera of a
-:class:`~tracker.cameras.Rig` casts one ray per pixel centre (through its lens distortion, see
+:class:`armtrack.tracker.sensing.cameras.Rig` casts one ray per pixel centre (through its lens distortion, see
 :meth:`Camera.rays`) into an ``open3d.t.geometry.RaycastingScene``; the first hit gives
 
 * ``depth_mm``: z-depth along the camera's optical axis in mm (OpenCV camera frame: x right,
@@ -53,11 +53,10 @@ from typing import Literal
 import cv2
 import numpy as np
 import open3d as o3d
+from armtrack.tracker.sensing.cameras import Camera, Rig
 from pydantic.dataclasses import dataclass as pydantic_dataclass
 
-from limits.config import STRICT
-
-from .cameras import Camera, Rig
+from armtrack.config import STRICT
 
 __all__ = [
     "BACKGROUND_ID",

@@ -1,0 +1,1 @@
+"""Experiments at scale: experiment files, the resumable batch runner and its report."""
