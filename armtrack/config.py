@@ -26,6 +26,7 @@ from typing import Any, TypeVar
 import pydantic
 import yaml
 
+from armtrack.errors import InputError
 from armtrack.fileio import atomic_write
 
 __all__ = [
@@ -43,7 +44,7 @@ T = TypeVar("T")
 STRICT = pydantic.ConfigDict(extra="forbid", validate_assignment=True)
 
 
-class ConfigError(ValueError):
+class ConfigError(InputError):
     """A config file or override that cannot be used; the message names the key and the fix."""
 
 

@@ -1,4 +1,4 @@
-"""Small file helpers shared by every writer: atomic writes and content hashes.
+"""Small file helpers shared by every writer: atomic writes, the JSON writer, content hashes.
 
 Every output is written to a temporary file beside its destination and renamed into place only
 when complete, so a run that fails half way never leaves a file that looks finished.
@@ -8,13 +8,15 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+import json
+import math
 import os
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 from typing import IO, Any
 
-__all__ = ["atomic_write", "sha256_file"]
+__all__ = ["atomic_write", "json_safe", "sha256_file", "write_json"]
 
 
 @contextlib.contextmanager
@@ -60,3 +62,28 @@ def sha256_file(path: str | Path, chunk: int = 1 << 20) -> str:
         while block := f.read(chunk):
             h.update(block)
     return h.hexdigest()
+
+
+def json_safe(o: Any) -> Any:
+    """``o`` as plain JSON values: non-finite floats → ``None``, numpy/torch values and arrays →
+    numbers and lists, paths → strings, mapping keys → strings; anything else → ``str(o)``."""
+    if o is None or isinstance(o, bool | int | str):
+        return o
+    if isinstance(o, float):
+        return o if math.isfinite(o) else None
+    if isinstance(o, dict):
+        return {str(k): json_safe(v) for k, v in o.items()}
+    if isinstance(o, list | tuple):
+        return [json_safe(v) for v in o]
+    if isinstance(o, Path):
+        return str(o)
+    if hasattr(o, "tolist"):  # numpy scalars and arrays, torch tensors
+        return json_safe(o.tolist())
+    return str(o)
+
+
+def write_json(path: str | Path, data: Any) -> None:
+    """Write ``data`` as strict JSON (no NaN: ``null``; see :func:`json_safe`), atomically."""
+    with atomic_write(path) as f:
+        json.dump(json_safe(data), f, indent=1, allow_nan=False)
+        f.write("\n")

@@ -44,8 +44,10 @@ sys.path.insert(0, str(REPO))
 
 from armtrack.limits import JointLimitModel, random_quaternion  # noqa: E402
 from armtrack.limits.baselines import EulerBox, NearestNeighbourField, SwingTwistCone  # noqa: E402
-from armtrack.limits.cli import _trial_quaternions, fit_files, json_safe  # noqa: E402
+from armtrack.limits.cli import _trial_quaternions, fit_files  # noqa: E402
 from armtrack.limits.synth import SyntheticSubject, write_synthetic_subject  # noqa: E402
+
+from armtrack.fileio import json_safe  # noqa: E402
 
 
 def best_of(fn: Callable[[], Any], repeat: int) -> tuple[float, Any]:

@@ -143,7 +143,7 @@ class EulerBox:
         """Fit the box on ``(n, 4)`` quaternions: per-angle ``[low_pct, high_pct]`` percentiles.
 
         Example:
-            >>> from limits.synth import SyntheticSubject
+            >>> from armtrack.limits.synth import SyntheticSubject
             >>> q = SyntheticSubject().sample_valid(500, torch.Generator().manual_seed(0))
             >>> box = EulerBox.fit(q)
             >>> float(box.contains(q).double().mean()) > 0.95
@@ -247,7 +247,7 @@ class SwingTwistCone:
         """Fit cone and twist interval on ``(n, 4)`` quaternions (see the class docstring).
 
         Example:
-            >>> from limits.synth import SyntheticSubject
+            >>> from armtrack.limits.synth import SyntheticSubject
             >>> q = SyntheticSubject().sample_valid(500, torch.Generator().manual_seed(0))
             >>> cone = SwingTwistCone.fit(q)
             >>> bool(cone.contains(cone.project(-q)).all())
@@ -355,7 +355,7 @@ class NearestNeighbourField:
         """Keep the samples; choose the radius by the rule in the class docstring unless given.
 
         Example:
-            >>> from limits.synth import SyntheticSubject
+            >>> from armtrack.limits.synth import SyntheticSubject
             >>> q = SyntheticSubject().sample_valid(500, torch.Generator().manual_seed(0))
             >>> field = NearestNeighbourField.fit(q)
             >>> bool(field.contains(q).all()), bool(field.contains(field.project(-q)).all())

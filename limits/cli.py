@@ -22,7 +22,6 @@ and are reused by ``armtrack demo``.
 from __future__ import annotations
 
 import contextlib
-import json
 import logging
 import math
 import time
@@ -31,6 +30,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any, NoReturn
 
 import typer
+
+from armtrack.fileio import write_json
 
 if TYPE_CHECKING:  # heavy imports happen inside the commands
     from armtrack.limits.model import JointLimitModel, LimitsConfig
@@ -401,30 +402,6 @@ def evaluate_model(
         },
         "rows": rows,
     }
-
-
-def json_safe(o: Any) -> Any:
-    """NaN/inf → ``None``, tensors/paths/numpy → plain values (strict JSON)."""
-    if isinstance(o, float):
-        return o if math.isfinite(o) else None
-    if isinstance(o, dict):
-        return {str(k): json_safe(v) for k, v in o.items()}
-    if isinstance(o, list | tuple):
-        return [json_safe(v) for v in o]
-    if isinstance(o, Path):
-        return str(o)
-    if hasattr(o, "tolist"):
-        return json_safe(o.tolist())
-    return o
-
-
-def write_json(path: str | Path, data: Any) -> None:
-    """Strict JSON (NaN as ``null``), written atomically."""
-    from armtrack.fileio import atomic_write
-
-    with atomic_write(path) as f:
-        json.dump(json_safe(data), f, indent=1, allow_nan=False)
-        f.write("\n")
 
 
 # ----------------------------------------------------------------------------------- pretty output

@@ -172,7 +172,7 @@ def evaluate(
         ValueError: a model answers with the wrong shape.
 
     Example:
-        >>> from limits.synth import SyntheticSubject, generate_test_poses
+        >>> from armtrack.limits.synth import SyntheticSubject, generate_test_poses
         >>> truth = SyntheticSubject()
         >>> poses = generate_test_poses(truth, n_uniform=500, n_band=40, n_inverted=20, n_valid=20)
         >>> row = evaluate({"truth": truth}, (truth, poses), n_uniform_clamp=20)[0]

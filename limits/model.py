@@ -126,7 +126,7 @@ class JointLimitModel:
 
     Example:
         >>> import torch
-        >>> from limits import random_quaternion, axis_angle_to_quaternion
+        >>> from armtrack.limits import random_quaternion, axis_angle_to_quaternion
         >>> g = torch.Generator().manual_seed(0)
         >>> rv = (torch.rand(3000, 3, generator=g, dtype=torch.float64) - 0.5) * 1.6
         >>> quick = {"guided": {"steps": 60, "refine_rounds": 0}}

@@ -264,8 +264,8 @@ def compose_swing_twist(
         Canonical unit quaternions ``(..., 4)``, float64.
 
     Example:
-        >>> from limits.frames import REST_ROTATION
-        >>> from limits.rotations import quaternion_to_matrix
+        >>> from armtrack.limits.frames import REST_ROTATION
+        >>> from armtrack.limits.rotations import quaternion_to_matrix
         >>> q = compose_swing_twist(torch.tensor(0.0), torch.tensor(0.0), torch.tensor(0.0))
         >>> bool(torch.allclose(quaternion_to_matrix(q), REST_ROTATION))
         True

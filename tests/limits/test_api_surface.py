@@ -9,6 +9,7 @@ import subprocess
 import sys
 
 import pytest
+from armtrack.limits import io as limits_io
 
 from armtrack import limits
 
@@ -102,7 +103,7 @@ MODULE_ALL = {
 
 @pytest.mark.parametrize(
     ("module", "public"),
-    [(limits, PUBLIC), (limits.io, PUBLIC_IO)],
+    [(limits, PUBLIC), (limits_io, PUBLIC_IO)],
     ids=["limits", "armtrack.limits.io"],
 )
 def test_public_names_do_not_disappear(module: object, public: set[str]) -> None:

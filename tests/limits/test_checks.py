@@ -8,11 +8,11 @@ import re
 import numpy as np
 import pytest
 import torch
-from armtrack import checks as _checks
 from armtrack.limits.rotations import matrix_to_quaternion, quaternion_multiply, random_quaternion
 from hypothesis import given
 from hypothesis import strategies as st
 
+from armtrack import checks as _checks
 from armtrack.checks import (
     as_float_tensor,
     check_finite,

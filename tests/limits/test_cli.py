@@ -19,8 +19,9 @@ import torch
 from armtrack.limits import quaternion_to_matrix
 from armtrack.limits.io import write_markers_csv
 from armtrack.limits.synth import SyntheticSubject
-from armtrack.cli import app
 from typer.testing import CliRunner
+
+from armtrack.cli import app
 
 TINY = ["--set", "guided.steps=20", "--set", "guided.refine_rounds=0", "--set", "guided.grid=32"]
 FRACTIONS = ("iou", "band_accuracy", "inverted_rejection", "valid_recall", "clamp_success")

@@ -1,8 +1,8 @@
-"""The public surface of limits.io: a test that fails when a public name disappears."""
+"""The public surface of limits_io: a test that fails when a public name disappears."""
 
 from __future__ import annotations
 
-from armtrack import limits
+from armtrack.limits import io as limits_io
 
 PUBLIC = {
     "BUILTIN_MARKERSETS",
@@ -31,17 +31,17 @@ PUBLIC = {
 
 
 def test_public_names() -> None:
-    assert set(limits.io.__all__) == PUBLIC
+    assert set(limits_io.__all__) == PUBLIC
     for name in PUBLIC:
-        assert getattr(limits.io, name) is not None
+        assert getattr(limits_io, name) is not None
 
 
 def test_marker_file_error_is_value_error() -> None:
-    assert issubclass(limits.io.MarkerFileError, ValueError)
+    assert issubclass(limits_io.MarkerFileError, ValueError)
 
 
 def test_our_markers_match_frames() -> None:
     from armtrack.limits import frames
 
-    assert limits.io.OUR_MARKERS[:3] == frames.REQUIRED_MARKERS
-    assert set(frames.THORAX_MARKERS) <= set(limits.io.OUR_MARKERS)
+    assert limits_io.OUR_MARKERS[:3] == frames.REQUIRED_MARKERS
+    assert set(frames.THORAX_MARKERS) <= set(limits_io.OUR_MARKERS)

@@ -20,7 +20,6 @@ from pathlib import Path
 import pytest
 import yaml
 from armtrack.tracker.experiments import batch as batch_mod
-from armtrack.cli import app
 from armtrack.tracker.experiments.batch import (
     BatchError,
     read_result,
@@ -30,6 +29,8 @@ from armtrack.tracker.experiments.batch import (
 )
 from armtrack.tracker.experiments.experiment import load_experiment, plan_experiment
 from typer.testing import CliRunner
+
+from armtrack.cli import app
 
 REPO = Path(__file__).resolve().parents[2]
 INVERTED = REPO / "sample_scenes" / "inverted_arm"

@@ -6,8 +6,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from armtrack.tracker.synthetic import render as render_mod
 from armtrack.tracker.sensing.cameras import Camera, Rig, load_rig
+from armtrack.tracker.synthetic import render as render_mod
 from armtrack.tracker.synthetic.render import BackgroundConfig, Primitive, View, render_views
 
 TINY = Path(__file__).resolve().parents[2] / "configs" / "rigs" / "tiny.yaml"

@@ -497,7 +497,7 @@ def test_unknown_format_is_rejected(runs_dir: Path) -> None:
 
 def test_import_is_light() -> None:
     code = (
-        "import sys, tracker.report; "
+        "import sys, armtrack.tracker.experiments.report; "
         "print(sorted(m for m in ('torch', 'open3d', 'matplotlib', 'cv2') if m in sys.modules))"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)

@@ -351,11 +351,11 @@ def _clouds(n: int, seed: int = 0) -> list[np.ndarray]:
 
 
 def _in_process(model, cfg_dict: dict, clouds: list[np.ndarray], init=None) -> list[dict]:  # type: ignore[no-untyped-def]
-    from armtrack.tracker.fitting.sequence import nan_to_none
+    from armtrack.fileio import json_safe
 
     cfg = load_config(TrackConfig, cfg_dict)
     tr = SequenceTracker(ArmBody(), cfg.fit, model, truth_init=init)
-    return [nan_to_none(tr.step(i, c, T_SCENE).to_dict()) for i, c in enumerate(clouds)]
+    return [json_safe(tr.step(i, c, T_SCENE).to_dict()) for i, c in enumerate(clouds)]
 
 
 def _same_pose(a: dict, b: dict) -> None:
@@ -711,8 +711,9 @@ def test_cli_limits_specs() -> None:
 
 @pytest.mark.slow
 def test_cli_serve_subprocess(model_path: Path, model, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
-    from armtrack.cli import app
     from typer.testing import CliRunner
+
+    from armtrack.cli import app
 
     bad = CliRunner().invoke(app, ["serve", "--limits", str(tmp_path / "missing.json")])
     assert bad.exit_code == 2 and "model file not found" in bad.output

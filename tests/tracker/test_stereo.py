@@ -220,8 +220,9 @@ def _scene_folder(root: Path, rig: Rig, views_per_frame: list[dict]) -> None:
 def test_cli_stereo_end_to_end(scene, tmp_path: Path) -> None:
     import json
 
-    from armtrack.cli import app
     from typer.testing import CliRunner
+
+    from armtrack.cli import app
 
     rig, views = scene
     root = tmp_path / "scene"

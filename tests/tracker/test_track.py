@@ -150,8 +150,9 @@ def test_divergence_reinitialises_by_search(model) -> None:  # type: ignore[no-u
 
 
 def test_track_cli_on_a_slice_of_the_inverted_arm_scene(model_path: Path, tmp_path: Path) -> None:
-    from armtrack.cli import app
     from typer.testing import CliRunner
+
+    from armtrack.cli import app
 
     out = tmp_path / "run"
     res = CliRunner().invoke(
@@ -218,8 +219,9 @@ def test_track_cli_on_a_slice_of_the_inverted_arm_scene(model_path: Path, tmp_pa
 
 
 def test_track_cli_refuses_both_or_neither(tmp_path: Path) -> None:
-    from armtrack.cli import app
     from typer.testing import CliRunner
+
+    from armtrack.cli import app
 
     res = CliRunner().invoke(app, ["track", "-o", str(tmp_path)])
     assert res.exit_code == 2 and "exactly one" in res.output
@@ -230,8 +232,9 @@ def test_track_cli_refuses_both_or_neither(tmp_path: Path) -> None:
 def test_scene_without_truth_skips_metrics(tmp_path: Path) -> None:
     import shutil
 
-    from armtrack.cli import app
     from typer.testing import CliRunner
+
+    from armtrack.cli import app
 
     src = REPO / "sample_scenes" / "inverted_arm"
     scene = tmp_path / "scene"

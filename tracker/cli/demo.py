@@ -99,13 +99,13 @@ def run_limits_demo(
         ``{"out_dir", "subject_dir", "model_path", "config_path", "eval_json", "eval_md",
         "field_png", "rows", "fit_report", "seconds": {step: s}}`` (paths as :class:`Path`).
     """
-    from armtrack.limits.cli import evaluate_model, fit_files, write_json
+    from armtrack.limits.cli import evaluate_model, fit_files
     from armtrack.limits.evaluate import format_table
     from armtrack.limits.model import LimitsConfig
     from armtrack.limits.synth import write_synthetic_subject
 
     from armtrack.config import load_config, save_config
-    from armtrack.fileio import atomic_write
+    from armtrack.fileio import atomic_write, write_json
 
     st = status or _no_status
     out = Path(out_dir)
@@ -278,11 +278,11 @@ def run_track_demo(
     from armtrack.limits.model import JointLimitModel
     from armtrack.tracker.fitting.sequence import (
         TrackConfig,
-        _write_json,
         compare_with_without_limits,
     )
 
     from armtrack.config import load_config, save_config
+    from armtrack.fileio import write_json
     from armtrack.resources import default_path
 
     st = status or _no_status
@@ -305,7 +305,7 @@ def run_track_demo(
         )
     seconds["track"] = time.perf_counter() - t0
     metrics: dict[str, Any] = dict(runs["inverted_arm"]["metrics"] or {})
-    _write_json(out / "metrics.json", metrics)
+    write_json(out / "metrics.json", metrics)
     figures = [p for r in runs.values() for p in r["figures"]]
     return {"metrics": metrics, "runs": runs, "figures": figures, "seconds": seconds}
 

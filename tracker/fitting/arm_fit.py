@@ -66,8 +66,8 @@ straight elbow while the arm twists by more than 90° (the bundled ``sample_scen
 
 Example:
     >>> import torch
-    >>> from tracker.body import ArmBody
-    >>> from tracker.kinematics import forward_kinematics
+    >>> from armtrack.tracker.fitting.body import ArmBody
+    >>> from armtrack.tracker.fitting.kinematics import forward_kinematics
     >>> pose = forward_kinematics(torch.tensor([1.0, 0, 0, 0]), torch.tensor(0.5), ArmBody())
     >>> d = surface_distance(pose.elbow_mm[None], pose, ArmBody())
     >>> round(float(d), 1)  # the elbow centre lies one upper-arm radius inside the surface

@@ -21,8 +21,8 @@ dtype (float32 or float64) and device of ``shoulder_q``, and are differentiable.
 
 Example:
     >>> import math
-    >>> from tracker.body import ArmBody
-    >>> from limits.frames import REST_ROTATION
+    >>> from armtrack.tracker.fitting.body import ArmBody
+    >>> from armtrack.limits.frames import REST_ROTATION
     >>> pose = forward_kinematics_matrix(REST_ROTATION, torch.tensor(math.pi / 2), ArmBody())
     >>> (pose.wrist_mm - pose.elbow_mm).round().tolist()  # forearm forward (+X), 260 mm
     [260.0, 0.0, 0.0]

@@ -25,11 +25,10 @@ outliers), for tests and benchmarks that should not depend on stereo.
 from __future__ import annotations
 
 import dataclasses
-import json
 import logging
 import math
 import time
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -50,7 +49,7 @@ from pydantic import Field
 from pydantic.dataclasses import dataclass as pydantic_dataclass
 
 from armtrack.config import STRICT, config_to_dict, save_config
-from armtrack.fileio import atomic_write
+from armtrack.fileio import write_json
 
 __all__ = [
     "POSES_FORMAT",
@@ -59,7 +58,6 @@ __all__ = [
     "TrackConfig",
     "TrackRun",
     "compare_with_without_limits",
-    "nan_to_none",
     "sequence_metrics",
     "synthetic_arm_cloud",
     "track_clouds",
@@ -697,9 +695,9 @@ def track_scene(
         "config": config_to_dict(cfg),
         "frames": [p.to_dict() for p in poses],
     }
-    _write_json(out / "poses.json", doc)
+    write_json(out / "poses.json", doc)
     if metrics is not None:
-        _write_json(out / "metrics.json", metrics)
+        write_json(out / "metrics.json", metrics)
     if cfg.figures:
         from armtrack.tracker.fitting.figures import write_track_figures
 
@@ -723,30 +721,6 @@ def _scene_body_and_torso(
     if truth is not None and len(truth.frames):
         T = truth.T_world_thorax[0]
     return body, T
-
-
-def _write_json(path: Path, doc: Mapping[str, Any]) -> None:
-    def default(o: object) -> object:
-        if isinstance(o, np.generic):
-            return o.item()
-        if isinstance(o, np.ndarray):
-            return o.tolist()
-        return str(o)
-
-    with atomic_write(path) as f:
-        json.dump(nan_to_none(doc), f, indent=1, default=default)
-        f.write("\n")
-
-
-def nan_to_none(o: Any) -> Any:
-    """``o`` with every non-finite float replaced by ``None`` (JSON ``null``), recursively."""
-    if isinstance(o, float) and not math.isfinite(o):
-        return None
-    if isinstance(o, dict):
-        return {k: nan_to_none(v) for k, v in o.items()}
-    if isinstance(o, list | tuple):
-        return [nan_to_none(v) for v in o]
-    return o
 
 
 def compare_with_without_limits(
@@ -816,7 +790,7 @@ def compare_with_without_limits(
     metrics = None
     if run_on.metrics is not None and run_off.metrics is not None:
         metrics = {"with_limits": run_on.metrics, "without_limits": run_off.metrics}
-        _write_json(out / "metrics.json", metrics)
+        write_json(out / "metrics.json", metrics)
     figures: list[Path] = []
     if cfg.figures:
         sd = SceneDir(scene_dir)

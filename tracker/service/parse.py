@@ -138,7 +138,7 @@ def as_orientations(a: np.ndarray, name: str) -> np.ndarray:
         >>> as_orientations(np.array([[2.0, 0.0, 0.0, 0.0]]), "q")
         Traceback (most recent call last):
         ...
-        tracker.service.parse.ServiceError: q: expected unit quaternions (w, x, y, z) (norm within 0.001 of 1), got norm 2 at row 0; normalise them before sending
+        armtrack.tracker.service.parse.ServiceError: q: expected unit quaternions (w, x, y, z) (norm within 0.001 of 1), got norm 2 at row 0; normalise them before sending
     """
     _check_finite(a, name)
     if a.ndim == 2 and a.shape[1] == 4:

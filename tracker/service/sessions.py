@@ -29,12 +29,13 @@ from typing import Any
 import numpy as np
 import torch
 from armtrack.tracker.fitting.body import ArmBody, load_body
-from armtrack.tracker.fitting.sequence import SequenceTracker, TrackConfig, nan_to_none
+from armtrack.tracker.fitting.sequence import SequenceTracker, TrackConfig
 from armtrack.tracker.sensing.cameras import CalibrationError, Rig, read_calibration
 from armtrack.tracker.service.parse import ServiceError, as_transform, decode_image
 from armtrack.tracker.service.schemas import SessionCreate
 
 from armtrack.config import ConfigError, config_to_dict, load_config
+from armtrack.fileio import json_safe
 
 __all__ = ["Session", "SessionStore", "build_session", "read_calibration_text"]
 
@@ -186,7 +187,7 @@ class Session:
         timings["fit"] = time.perf_counter() - t0
         self.frames += 1
         self.last_frame = frame
-        self.last_pose = nan_to_none(pose.to_dict())
+        self.last_pose = json_safe(pose.to_dict())
         return {
             "session": self.id,
             "frame": frame,

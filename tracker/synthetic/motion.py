@@ -23,7 +23,7 @@ velocity, so the motion is C¹). Frames before the first / after the last keyfra
 
 Example:
     >>> q = swing_twist_to_quaternion(torch.tensor(90.0), torch.tensor(90.0), torch.tensor(0.0))
-    >>> from limits.rotations import quaternion_apply
+    >>> from armtrack.limits.rotations import quaternion_apply
     >>> quaternion_apply(q, torch.tensor([1.0, 0.0, 0.0])).round(decimals=5) + 0.0  # humerus forward
     tensor([1., 0., 0.])
 """

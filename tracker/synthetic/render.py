@@ -29,7 +29,7 @@ the cached background, before blur and noise. Cameras are rendered in parallel t
 result equals the plain one-ray-per-pixel render (``_render_views_reference``) bit for bit.
 
 Example:
-    >>> from tracker.cameras import Camera, Rig
+    >>> from armtrack.tracker.sensing.cameras import Camera, Rig
     >>> rig = Rig((Camera.look_at("c", (0, 2000, 0), (0, 0, 0), fx=100.0, width=32, height=24),))
     >>> ball = Primitive("ball", 4, "sphere", np.eye(4), (100.0,), texture_seed=1)
     >>> view = render_views([ball], rig, background=BackgroundConfig(enabled=False))["c"]

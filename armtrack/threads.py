@@ -1,0 +1,63 @@
+"""How many CPU threads armtrack's numeric libraries use, decided in one place.
+
+torch, OpenCV and OpenMP each start a pool of one thread per core by default; on a shared or
+loaded machine several such processes oversubscribe the cores and run many times slower. The
+default here is the number of CPUs this process may run on (its affinity mask, so a container
+or ``taskset`` limit is respected), lowered by ``OMP_NUM_THREADS`` when that is set.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import sys
+
+__all__ = ["THREAD_ENV", "available_cpus", "default_threads", "set_threads"]
+
+#: Environment variables read by OpenMP, MKL, OpenBLAS and numexpr when their pools start.
+THREAD_ENV = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMEXPR_NUM_THREADS")
+
+
+def available_cpus() -> int:
+    """CPUs this process may run on (``os.sched_getaffinity``; ``os.cpu_count`` elsewhere)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def default_threads() -> int:
+    """:func:`available_cpus`, capped by a valid ``OMP_NUM_THREADS`` when the user set one."""
+    n = available_cpus()
+    env = os.environ.get("OMP_NUM_THREADS", "").strip()
+    if env.isdigit() and int(env) > 0:
+        n = min(n, int(env))
+    return n
+
+
+def set_threads(n: int | None = None, *, opencv: bool = False) -> int:
+    """Use ``n`` threads (default :func:`default_threads`) in torch, OpenMP/BLAS and, with
+    ``opencv``, OpenCV. Call it before the heavy work starts; returns the number used.
+
+    Sets the :data:`THREAD_ENV` variables too, so processes started later inherit the cap.
+    ``opencv=False`` keeps OpenCV unimported (``armtrack.limits`` never imports it).
+
+    Raises:
+        ValueError: ``n`` is not a positive integer.
+    """
+    if n is None:
+        n = default_threads()
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise ValueError(f"threads: expected a positive integer, got {n!r}")
+    for k in THREAD_ENV:
+        os.environ[k] = str(n)
+    import torch
+
+    torch.set_num_threads(n)
+    with contextlib.suppress(RuntimeError):  # the inter-op pool can be sized once per process
+        torch.set_num_interop_threads(n)
+    if opencv or "cv2" in sys.modules:
+        import cv2
+
+        cv2.setNumThreads(n)
+    return n
