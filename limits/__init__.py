@@ -7,16 +7,20 @@ primitives, which answers whether an orientation is humanly possible, how far it
 boundary, a differentiable penalty and the closest valid orientation.
 
 Quaternions are (w, x, y, z), real part first, shape ``(..., 4)``; ``q`` and ``-q`` are the same
-rotation and every query answers the same for both. The maths depend on torch and numpy only;
-file readers (``armtrack.limits.io``) and the CLI layer (``armtrack.limits.cli``) are the edges. This package never
-imports ``tracker``.
+rotation and every query answers the same for both.
+
+Dependencies: the maths use torch and numpy, kornia (rotation conversions), scipy (k-d trees of
+the clamp and the baselines, ``Rotation`` in the synthetic trials) and pydantic (configs, through
+:mod:`armtrack.config`); the file readers (``armtrack.limits.io``) add PyYAML and, for C3D files
+only, ezc3d; the CLI layer (``armtrack.limits.cli``) adds typer and rich. No module of this package
+imports ``armtrack.tracker``, OpenCV or open3d.
 """
 
 import importlib
 from typing import TYPE_CHECKING, Any
 
 #: Public name → the submodule defining it; imported on first use (PEP 562), so that
-#: ``import limits.cli`` (and ``armtrack --help``) does not pay for torch.
+#: ``import armtrack.limits.cli`` (and ``armtrack --help``) does not pay for torch.
 _LAZY = {
     **dict.fromkeys(
         ("REST_ROTATION", "ShoulderFrames", "frames_from_markers", "thorax_frame"), "frames"
@@ -26,6 +30,8 @@ _LAZY = {
         (
             "axis_angle_to_quaternion",
             "canonical_quaternion",
+            "compose_swing_twist",
+            "decompose_swing_twist",
             "geodesic_angle",
             "matrix_to_quaternion",
             "quaternion_angle",
@@ -54,6 +60,8 @@ if TYPE_CHECKING:  # for type checkers and IDEs: the same names, imported eagerl
     from armtrack.limits.rotations import (
         axis_angle_to_quaternion,
         canonical_quaternion,
+        compose_swing_twist,
+        decompose_swing_twist,
         geodesic_angle,
         matrix_to_quaternion,
         quaternion_angle,
@@ -72,7 +80,7 @@ if TYPE_CHECKING:  # for type checkers and IDEs: the same names, imported eagerl
 def __getattr__(name: str) -> Any:
     module = _LAZY.get(name)
     if module is None:
-        raise AttributeError(f"module 'limits' has no attribute {name!r}")
+        raise AttributeError(f"module 'armtrack.limits' has no attribute {name!r}")
     value = getattr(importlib.import_module(f".{module}", __name__), name)
     globals()[name] = value
     return value
@@ -93,6 +101,8 @@ __all__ = [
     "__version__",
     "axis_angle_to_quaternion",
     "canonical_quaternion",
+    "compose_swing_twist",
+    "decompose_swing_twist",
     "frames_from_markers",
     "geodesic_angle",
     "matrix_to_quaternion",

@@ -21,6 +21,9 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
+from scipy.spatial import cKDTree
+
+from armtrack.checks import as_float_tensor, check_last_dims, flatten_batch
 from armtrack.limits.frames import REST_ROTATION
 from armtrack.limits.rotations import (
     axis_angle_to_quaternion,
@@ -34,9 +37,6 @@ from armtrack.limits.rotations import (
     quaternion_to_matrix,
     slerp,
 )
-from scipy.spatial import cKDTree
-
-from armtrack.checks import as_float_tensor, check_last_dims, flatten_batch
 
 __all__ = ["EulerBox", "NearestNeighbourField", "SwingTwistCone"]
 

@@ -12,7 +12,8 @@ that each sample becomes a relative rotation ``r = q_c⁻¹ ⊗ q`` with ``w >= 
 Centring first makes the chart valid for the whole cloud: no sample sits near ``w = 0`` (a
 relative rotation of 180°), where ``q`` and ``−q`` would land on opposite sides of the chart.
 Because ``r`` is taken with ``w >= 0``, ``q`` and ``−q`` map to the same point: every field
-defined on the chart is even in ``q`` (the double cover).
+defined on the chart is even in ``q`` (the double cover). Why the rotation vector is the
+default: docs/limits_queries.md ("The chart").
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 import torch
+
 from armtrack.limits.rotations import (
     axis_angle_to_quaternion,
     canonical_quaternion,
@@ -90,7 +92,7 @@ class Chart:
         if self.kind == "vector":
             return torch.where(w < 0, -v, v)
         # the sign of w and the log map's radial factor in one (..., 1) scale: fewer passes over
-        # (..., 3) than flipping v first (this map is half the time of a large contains())
+        # (..., 3) than flipping v first
         aw = w.abs()
         n = torch.linalg.vector_norm(v, dim=-1, keepdim=True)
         small = n < 1e-6

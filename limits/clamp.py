@@ -1,35 +1,51 @@
-"""Projection helpers of :meth:`armtrack.limits.model.JointLimitModel.project` (the clamp), and the
-stored clamp samples.
+"""Projection onto a joint-limit model (:meth:`armtrack.limits.model.JointLimitModel.project`,
+"the clamp") and the clamp samples a model file stores.
 
-* The **gradient** clamp moves chart points along the level's gradient to a target level
-  (:func:`newton_to_level`, damped Newton) and, where that misses, bisects toward the centre of
-  the strongest primitive (:func:`bisect_inside`), so the result is always inside the model.
-  :func:`boundary_scale` turns angles into level units (median ``|∇g|`` per radian at the
-  surface).
-* The **samples** clamp uses training samples within a shell inside the boundary, stored in the
-  model file as ``"clamp_samples"`` (chart coordinates rounded by :func:`round_to`, read back and
-  checked by :func:`read_clamp_samples` / :func:`check_clamp_samples`); the nearest-neighbour
-  search lives on the model (it caches its k-d tree).
+* :func:`project` returns a valid orientation near each query; valid ones come back unchanged.
+* The **samples** method (:func:`project_samples`): the normalised mean of the ``k`` stored
+  training samples nearest in geodesic angle, found by :func:`neighbour_mean`; where that mean
+  misses the model, the gradient method at margin 0 from it.
+* The **gradient** method (:func:`project_gradient`): damped Newton steps along the level's
+  gradient to a target level (:func:`newton_to_level`) and, where that misses, bisection toward
+  the centre of the strongest primitive (:func:`bisect_inside`), so the result is always inside.
+* :func:`boundary_scale` turns angles into level units (median ``|∇g|`` per radian at the
+  surface); :func:`round_to`, :func:`read_clamp_samples` and :func:`check_clamp_samples` write,
+  read and check the stored samples.
 
-Chart points are ``(n, 3)`` in the model's chart (:mod:`armtrack.limits.chart`; radians for ``rotvec``).
+Chart points are ``(n, 3)`` in the model's chart (:mod:`armtrack.limits.chart`; radians for
+``rotvec``); quaternions are ``(n, 4)`` (w, x, y, z). How the clamp works and what it guarantees:
+docs/limits_queries.md ("Projection").
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
+from typing import Literal
 
 import torch
+
 from armtrack.limits.chart import Chart
-from armtrack.limits.field import BlobField, _activations
+from armtrack.limits.field import BlobField, activations
+from armtrack.limits.kernel import TensorCache
 
 __all__ = [
+    "ProjectMethod",
     "bisect_inside",
     "boundary_scale",
     "check_clamp_samples",
+    "check_project_args",
+    "neighbour_mean",
     "newton_to_level",
+    "project",
+    "project_gradient",
+    "project_samples",
     "read_clamp_samples",
     "round_to",
 ]
+
+ProjectMethod = Literal["samples", "gradient"]
+_KNN_ROWS = 4096  # query rows per block of the device k-nearest-neighbour search
 
 
 def round_to(x: torch.Tensor, decimals: int) -> torch.Tensor:
@@ -113,7 +129,7 @@ def bisect_inside(
     xs = x[miss]
     # The centre of the primitive with the largest activation at x (its own level is >= k > 0).
     c, e, k = blobs.centres.to(xs), blobs.radii.to(xs), blobs.stickiness
-    a = _activations(xs, c, e, k)
+    a = activations(xs, c, e, k)
     centre = c[a.argmax(-1)]
     lo = torch.zeros(xs.shape[0], 1, dtype=xs.dtype, device=xs.device)  # outside end
     hi = torch.ones_like(lo)  # inside end (the centre)
@@ -140,3 +156,156 @@ def boundary_scale(blobs: BlobField, chart: Chart, x: torch.Tensor) -> float:
     _, grad = blobs.level_and_grad(xb)
     per_rad = torch.linalg.vector_norm(grad, dim=-1) / chart.angle_scale(xb)
     return float(per_rad.median())
+
+
+def check_project_args(
+    method: ProjectMethod | None, k: int, margin_deg: float | None, has_samples: bool
+) -> ProjectMethod:
+    """The method :func:`project` uses: ``method``, or the default where it is None.
+
+    Raises:
+        ValueError: an unknown ``method``, ``k < 1``, ``margin_deg`` with ``"samples"``, or
+            ``"samples"`` without clamp samples.
+    """
+    if method is None:
+        method = "samples" if has_samples and margin_deg is None else "gradient"
+    if method not in ("samples", "gradient"):
+        raise ValueError(f"method: expected 'samples', 'gradient' or None, got {method!r}")
+    if method == "samples":
+        if not has_samples:
+            raise ValueError(
+                "method='samples': this model stores no clamp samples (a model file written "
+                "before they existed); refit it with `armtrack limits fit` or use "
+                "method='gradient'"
+            )
+        if margin_deg is not None:
+            raise ValueError(
+                "margin_deg: only the 'gradient' method has a margin; pass method='gradient' "
+                "or leave margin_deg out"
+            )
+        if isinstance(k, bool) or not isinstance(k, int) or k < 1:
+            raise ValueError(f"k: expected an integer >= 1, got {k!r}")
+    return method
+
+
+def project(
+    q: torch.Tensor,
+    x: torch.Tensor,
+    tensors: TensorCache,
+    *,
+    method: ProjectMethod,
+    k: int,
+    margin_deg: float,
+    fallback_margin_deg: float,
+    scale: float,
+    iterations: int,
+) -> torch.Tensor:
+    """Valid orientations ``(..., 4)`` near unit quaternions ``q (..., 4)`` (w, x, y, z).
+
+    Args:
+        q: checked unit quaternions ``(..., 4)``, detached.
+        x: their chart points ``(..., 3)``.
+        tensors: the model's tensors (field, chart, clamp samples).
+        method: from :func:`check_project_args`.
+        k: neighbours averaged by ``"samples"``.
+        margin_deg: the ``"gradient"`` method's target, degrees inside the boundary.
+        fallback_margin_deg: the margin of the last fallback of ``"samples"`` (degrees).
+        scale: the model's boundary scale (level units per radian).
+        iterations: Newton steps of the gradient method.
+
+    Returns:
+        ``(..., 4)``: inside points unchanged (bit for bit), the others inside the model, each on
+        its input's hemisphere (``dot(out, q) >= 0``).
+    """
+    flat_q, flat_x = q.reshape(-1, 4), x.reshape(-1, 3)
+    blobs = tensors(flat_x).field
+    g = blobs.level(flat_x)
+    out = flat_q.clone()
+    bad = torch.nonzero(g < 0).flatten()
+    if bad.numel():
+        if method == "samples":
+            qb = project_samples(
+                flat_q[bad], flat_x[bad], tensors, k, iterations, scale, fallback_margin_deg
+            )
+        else:
+            qb = project_gradient(flat_x[bad], tensors, margin_deg, iterations, scale)
+        sign = torch.where((qb * flat_q[bad]).sum(-1, keepdim=True) < 0, -1.0, 1.0).to(qb)
+        out[bad] = qb * sign
+    return out.reshape(q.shape)
+
+
+def project_gradient(
+    x: torch.Tensor, tensors: TensorCache, margin_deg: float, iterations: int, scale: float
+) -> torch.Tensor:
+    """Chart points ``(n, 3)`` outside → quaternions ``(n, 4)`` (canonical sign) at least
+    ``margin_deg`` inside (``scale``: level units per radian)."""
+    on = tensors(x)
+    target = torch.full_like(x[:, 0], math.radians(margin_deg) * scale)
+    xb = newton_to_level(on.field, x, target, iterations, tensors.chart.radius)
+    xb = bisect_inside(on.field, x, xb, target)
+    return on.chart.from_chart(xb)
+
+
+def project_samples(
+    q: torch.Tensor,
+    x: torch.Tensor,
+    tensors: TensorCache,
+    k: int,
+    iterations: int,
+    scale: float,
+    fallback_margin_deg: float,
+) -> torch.Tensor:
+    """Quaternions ``q (n, 4)`` outside (chart points ``x (n, 3)``) → quaternions ``(n, 4)``
+    inside: the mean of the ``k`` geodesically nearest clamp samples, else the gradient
+    projection (margin 0) from that mean, else (rounding at the boundary) the gradient
+    projection from ``q`` at ``fallback_margin_deg``."""
+    qy = neighbour_mean(q, k, tensors)
+    on = tensors(x)
+    chart, blobs = on.chart, on.field
+    # judged on the quaternion returned (chart round trip included), as contains() will
+    xy = chart.to_chart(qy)
+    miss = torch.nonzero(blobs.level(xy) < 0).flatten()
+    if miss.numel():
+        qy[miss] = project_gradient(xy[miss], tensors, 0.0, iterations, scale)
+        still = miss[blobs.level(chart.to_chart(qy[miss])) < 0]
+        if still.numel():
+            qy[still] = project_gradient(x[still], tensors, fallback_margin_deg, iterations, scale)
+    return qy
+
+
+def neighbour_mean(q: torch.Tensor, k: int, tensors: TensorCache) -> torch.Tensor:
+    """Unit quaternions ``(n, 4)``: the normalised mean of the ``k`` clamp samples nearest to
+    each of ``q (n, 4)`` in geodesic angle, each sample on ``q``'s hemisphere.
+
+    For unit quaternions ``|q − s|² = 2 − 2 q·s``, so the nearest of ``±s`` in R⁴ is the one at
+    the smallest angle: on the CPU a ``scipy`` k-d tree over ``±`` the samples (built at the
+    first call and kept in ``tensors``), on other devices ``|q·s|`` and ``topk``.
+    """
+    samples = tensors.clamp_quaternions
+    k = min(k, samples.shape[0])
+    if q.device.type == "cpu":
+        if tensors.clamp_tree is None:
+            from scipy.spatial import cKDTree
+
+            # sliding-midpoint splits and leaves of 32 suit samples on a thin shell of S³
+            tensors.clamp_tree = cKDTree(
+                torch.cat([samples, -samples]).numpy(),
+                leafsize=32,
+                balanced_tree=False,
+                compact_nodes=False,
+            )
+        tree = tensors.clamp_tree
+        _, idx = tree.query(q.to(torch.float64).numpy(), k=k, workers=torch.get_num_threads())
+        idx = torch.as_tensor(idx, dtype=torch.long).reshape(q.shape[0], k)
+        mean = torch.from_numpy(tree.data)[idx].sum(1)  # the tree's ±samples
+    else:
+        s = tensors(q).clamp_quaternions
+        sums = []
+        for qb in q.split(_KNN_ROWS):
+            dots = qb @ s.T
+            idx = dots.abs().topk(k, dim=-1).indices
+            nb = s[idx] * torch.sign(torch.gather(dots, 1, idx)).unsqueeze(-1)
+            sums.append(nb.sum(1))
+        mean = torch.cat(sums)
+    mean = mean / torch.linalg.vector_norm(mean, dim=-1, keepdim=True)
+    return mean.to(q.dtype)

@@ -39,6 +39,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 import torch
+
 from armtrack.limits.rotations import geodesic_angle
 from armtrack.limits.synth import (
     SyntheticSubject,

@@ -23,17 +23,26 @@ from dataclasses import dataclass
 import torch
 import torch.autograd.forward_ad as fwAD
 
-__all__ = ["BlobField", "blob_level", "blob_level_and_grad"]
+__all__ = [
+    "EXP_FLOOR",
+    "FAST_CHUNK",
+    "BlobField",
+    "activations",
+    "blob_level",
+    "blob_level_and_grad",
+    "needs_x_grad",
+]
 
 _CHUNK = 1 << 16
 #: Floor of ``a_i − max_j a_j`` before the exponential. Below it a primitive's share of the sum is
-#: under ``e⁻⁶⁰ ≈ 1e-26`` (far below float64 rounding of a sum whose largest term is 1), and
-#: without it far primitives send ``exp`` into subnormal results, about 6× slower on x86.
-_EXP_FLOOR = -60.0
-_FAST_CHUNK = 2048  # rows per block of the fused path: a (2048, P) float64 block stays in cache
+#: under ``e⁻⁶⁰ ≈ 1e-26`` (far below float64 rounding of a sum whose largest term is 1); without
+#: it far primitives send ``exp`` into slow subnormal results.
+EXP_FLOOR = -60.0
+#: Rows per block of the fused path: a ``(FAST_CHUNK, P)`` float64 block stays in the CPU cache.
+FAST_CHUNK = 2048
 
 
-def _activations(
+def activations(
     x: torch.Tensor, centres: torch.Tensor, radii: torch.Tensor, k: float
 ) -> torch.Tensor:
     """``a_i(x) = k (1 − |x − c_i|² / e_i²)`` for flat ``x (n, 3)`` → ``(n, P)`` (one matmul)."""
@@ -48,9 +57,9 @@ class _BlobLevel(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, x, centres, radii, k):  # type: ignore[override]
-        a = _activations(x, centres, radii, k)
+        a = activations(x, centres, radii, k)
         m = a.amax(-1, keepdim=True)
-        soft = (a - m).clamp_min_(_EXP_FLOOR).exp_()
+        soft = (a - m).clamp_min_(EXP_FLOOR).exp_()
         total = soft.sum(-1, keepdim=True)
         lse = (m + torch.log(total))[:, 0]
         if any(ctx.needs_input_grad[:3]):
@@ -101,18 +110,18 @@ def _fused_level(
 ) -> tuple[torch.Tensor, torch.Tensor | None]:
     """``lse (n,)`` and, when asked, ``∇lse (n, 3)`` at flat points ``(n, 3)``, in small blocks.
 
-    Each block of ``_FAST_CHUNK`` rows makes one ``(rows, P)`` activation matrix that stays in the
+    Each block of ``FAST_CHUNK`` rows makes one ``(rows, P)`` activation matrix that stays in the
     CPU cache: two matrix products, a row maximum, one in-place ``exp``, then a row sum (no
     gradient) or one product with ``G`` (value and gradient together).
-    Values equal :func:`_activations` + ``logsumexp`` to rounding (the same sums, reordered).
+    Values equal :func:`activations` + ``logsumexp`` to rounding (the same sums, reordered).
     """
     n = flat.shape[0]
-    if n <= _FAST_CHUNK:  # one block: no preallocated outputs (small batches are op-bound)
+    if n <= FAST_CHUNK:  # one block: no preallocated outputs (small batches are op-bound)
         return _fused_block(flat, w, g, with_grad)
     lse = flat.new_empty(n)
     grad = flat.new_empty(n, 3) if with_grad else None
-    for s in range(0, n, _FAST_CHUNK):
-        ls, gs = _fused_block(flat[s : s + _FAST_CHUNK], w, g, with_grad)
+    for s in range(0, n, FAST_CHUNK):
+        ls, gs = _fused_block(flat[s : s + FAST_CHUNK], w, g, with_grad)
         lse[s : s + ls.shape[0]] = ls
         if grad is not None:
             grad[s : s + ls.shape[0]] = gs
@@ -128,7 +137,7 @@ def _fused_block(
     # a log-sum-exp by hand: torch.logsumexp's guards against infinite rows cost more ops, and
     # every activation is finite here
     m = a.amax(-1, keepdim=True)
-    ex = a.sub_(m).clamp_min_(_EXP_FLOOR).exp_()  # unnormalised softmax weights, max 1 per row
+    ex = a.sub_(m).clamp_min_(EXP_FLOOR).exp_()  # unnormalised softmax weights, max 1 per row
     if not with_grad:
         return (m + torch.log(ex.sum(-1, keepdim=True)))[:, 0], None
     mom = ex @ g  # (rows, 5): Σ E s c, Σ E s, Σ E
@@ -161,7 +170,7 @@ class _FusedLevel(torch.autograd.Function):
         return (grad * tx).sum(-1)
 
 
-def _needs_x_grad(x: torch.Tensor) -> bool:
+def needs_x_grad(x: torch.Tensor) -> bool:
     """Whether a derivative with respect to ``x`` can be asked for (reverse or forward mode)."""
     if x.requires_grad and torch.is_grad_enabled():
         return True
@@ -176,7 +185,7 @@ def level_from_tables(
     Differentiable in ``x`` (reverse mode and forward mode); no input checks, no synchronisation.
     """
     flat = x.reshape(-1, 3)
-    if _needs_x_grad(flat):
+    if needs_x_grad(flat):
         out = _FusedLevel.apply(flat, w, g)
     else:
         out, _ = _fused_level(flat.detach(), w, g, False)
@@ -254,7 +263,8 @@ class BlobField:
         """The fused path's matrices ``W (5, P)`` and ``G (P, 5)`` (see :func:`_tables`), cached."""
         return _tables(self.centres, self.radii, float(self.stickiness))
 
-    def _tables_like(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def tables_like(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """:attr:`tables` in ``x``'s dtype and device (converted when they differ)."""
         w, g = self.tables
         if w.dtype != x.dtype or w.device != x.device:
             w, g = w.to(x), g.to(x)
@@ -266,12 +276,12 @@ class BlobField:
         Differentiable in ``x`` (reverse and forward mode); the primitives are constants here
         (fitting differentiates :func:`blob_level` with respect to them instead).
         """
-        return level_from_tables(x, *self._tables_like(x), self.iso)
+        return level_from_tables(x, *self.tables_like(x), self.iso)
 
     def level_and_grad(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Level ``(...)`` and its gradient ``(..., 3)`` at ``x (..., 3)``, without autograd."""
         flat = x.reshape(-1, 3).detach()
-        g, grad = _fused_level(flat, *self._tables_like(flat), True)
+        g, grad = _fused_level(flat, *self.tables_like(flat), True)
         if self.iso != 1.0:
             g = g - math.log(self.iso)
         return g.reshape(x.shape[:-1]), grad.reshape(x.shape)  # type: ignore[union-attr]

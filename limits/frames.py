@@ -39,9 +39,9 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 import torch
-from armtrack.limits.rotations import matrix_to_quaternion
 
 from armtrack.checks import as_float_tensor, check_last_dims
+from armtrack.limits.rotations import REST_ROTATION, matrix_to_quaternion
 
 __all__ = [
     "REST_ROTATION",
@@ -54,11 +54,6 @@ __all__ = [
 
 THORAX_MARKERS = ("IJ", "PX", "C7", "T8")
 REQUIRED_MARKERS = ("shoulder", "elbow", "wrist")
-
-#: Shoulder rotation with the arm hanging and the forearm pointing forward (right arm, ISB axes).
-REST_ROTATION = torch.tensor(
-    [[0.0, 0.0, -1.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0]], dtype=torch.float64
-)
 
 
 @dataclass(frozen=True)

@@ -1,16 +1,10 @@
 """A conservative lookup grid that answers ``contains`` without evaluating every primitive.
 
-The valid set lies inside the box that holds every primitive's sphere of radius
-``e_i · sqrt(1 + ln P / k)`` (beyond it each ``f_i < 1/P``, so ``f < 1``). That box is cut into
-cells; each cell (centre ``x``, circumradius ``r``) is labelled *inside*, *outside* or
-*uncertain* from rigorous bounds on the level over the cell: for ``|z − x| <= r`` each primitive's
-distance lies in ``[max(0, d_i − r), d_i + r]`` with ``d_i = |x − c_i|``, so
-
-    log Σ_i exp k(1 − (d_i + r)²/e_i²)  <=  g(z)  <=  log Σ_i exp k(1 − max(0, d_i − r)²/e_i²)
-
-(log-sum-exp is increasing in every argument). Queries in certain cells are
-answered by one table look-up; only queries in uncertain cells — a thin shell around the
-boundary — evaluate the field exactly. The answer is identical to ``level(x) >= 0``.
+A box around the valid set is cut into cells labelled *inside*, *outside* or *uncertain* from
+rigorous bounds on the level over each cell (uncertain cells split again into subcells). Queries
+in certain cells are answered by one table look-up; only those in uncertain subcells, a thin
+shell around the boundary, evaluate the field exactly: the answer is identical to
+``level(x) >= 0``. The bounds: docs/limits_queries.md ("contains and the lookup grid").
 """
 
 from __future__ import annotations
@@ -20,6 +14,7 @@ import math
 from dataclasses import dataclass
 
 import torch
+
 from armtrack.limits.field import BlobField
 
 __all__ = ["LookupGrid"]

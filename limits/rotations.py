@@ -8,7 +8,8 @@ both, and :func:`canonical_quaternion` picks the representative with ``w >= 0``.
 
 The conversions wrap kornia's (``kornia.geometry.conversions``, which uses the same order) and add
 the canonical sign, the checks and the functions kornia does not have (mean, sign-consistent
-fields, geodesic angles, uniform sampling, slerp). ``matrix_to_quaternion`` computes the paper's
+fields, geodesic angles, uniform sampling, slerp, the shoulder's swing–twist angles).
+``matrix_to_quaternion`` computes the paper's
 eqs. (1–2) — ``θ = arccos((tr M − 1)/2)``, axis from ``M − Mᵀ``, the identity for ``θ = 0`` — by
 Shepperd's branch selection, which equals them where they are well conditioned and stays accurate
 near ``θ = 0`` and ``θ = π`` where ``M − Mᵀ`` vanishes.
@@ -25,11 +26,14 @@ from __future__ import annotations
 import torch
 from kornia.geometry import conversions as _kc
 
-from armtrack.checks import as_float_tensor, check_finite, check_last_dims
+from armtrack.checks import as_float_tensor, check_finite, check_last_dims, check_unit_quaternion
 
 __all__ = [
+    "REST_ROTATION",
     "axis_angle_to_quaternion",
     "canonical_quaternion",
+    "compose_swing_twist",
+    "decompose_swing_twist",
     "geodesic_angle",
     "matrix_to_quaternion",
     "quaternion_angle",
@@ -262,3 +266,105 @@ def slerp(q0: torch.Tensor, q1: torch.Tensor, t: torch.Tensor | float) -> torch.
     b = torch.where(small, tt, torch.sin(tt * theta) / torch.where(small, 1.0, s))
     out = a * q0 + b * q1
     return out / torch.linalg.vector_norm(out, dim=-1, keepdim=True)
+
+
+# -------------------------------------------------------------------------------- swing and twist
+
+#: Shoulder rotation with the arm hanging and the forearm pointing forward (right arm, ISB thorax
+#: axes X forward, Y up, Z right): columns ``a1 = −Y`` (upper arm), ``a2 = Z`` (elbow hinge axis),
+#: ``a3 = a1 × a2 = −X``. Also :data:`armtrack.limits.frames.REST_ROTATION` (the same tensor).
+REST_ROTATION = torch.tensor(
+    [[0.0, 0.0, -1.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0]], dtype=torch.float64
+)
+_REST_Q = matrix_to_quaternion(REST_ROTATION)
+
+
+def _swing_quaternion(th: torch.Tensor, ph: torch.Tensor) -> torch.Tensor:
+    """The swing ``S(θ, φ)`` ``(..., 4)``: angle ``θ`` about ``(−cos φ, 0, sin φ)`` (radians)."""
+    s, z = torch.sin(0.5 * th), torch.zeros_like(th)
+    return torch.stack((torch.cos(0.5 * th), -torch.cos(ph) * s, z, torch.sin(ph) * s), dim=-1)
+
+
+def compose_swing_twist(
+    elevation_deg: torch.Tensor, plane_deg: torch.Tensor, twist_deg: torch.Tensor
+) -> torch.Tensor:
+    """Shoulder rotations ``R = S(θ, φ) · REST_ROTATION · Rx(τ)`` as quaternions (w, x, y, z).
+
+    The convention (ISB thorax axes X forward, Y up, Z right; humerus direction ``d = R[:, 0]``):
+    the elevation ``θ`` is the angle between ``d`` and ``−Y`` (arm hanging); the plane of
+    elevation ``φ = atan2(d·X, d·Z)`` is 0° for abduction (lateral, +Z), +90° for flexion
+    (forward), ±180° across the body, −90° for extension; the swing ``S`` is the minimal rotation
+    taking ``−Y`` to ``d``; the twist ``τ`` turns about the humerus (local x), ``τ > 0`` external
+    rotation. Inverse: :func:`decompose_swing_twist`.
+
+    Args:
+        elevation_deg: ``θ (...)`` in degrees.
+        plane_deg: ``φ (...)`` in degrees.
+        twist_deg: ``τ (...)`` in degrees (broadcast together with the others).
+
+    Returns:
+        Canonical unit quaternions ``(..., 4)`` (w, x, y, z), ``w >= 0``, float64.
+
+    Example:
+        >>> q = compose_swing_twist(torch.tensor(0.0), torch.tensor(0.0), torch.tensor(0.0))
+        >>> bool(torch.allclose(quaternion_to_matrix(q), REST_ROTATION))
+        True
+    """
+    th, ph, tw = (
+        torch.deg2rad(torch.as_tensor(v, dtype=torch.float64))
+        for v in (elevation_deg, plane_deg, twist_deg)
+    )
+    th, ph, tw = torch.broadcast_tensors(th, ph, tw)
+    z = torch.zeros_like(th)
+    q_swing = _swing_quaternion(th, ph)
+    q_twist = torch.stack((torch.cos(0.5 * tw), torch.sin(0.5 * tw), z, z), dim=-1)
+    q = quaternion_multiply(quaternion_multiply(q_swing, _REST_Q.expand_as(q_swing)), q_twist)
+    return canonical_quaternion(q)
+
+
+def _unit_quaternions64(q: object, name: str = "q") -> torch.Tensor:
+    """Unit quaternions ``(..., 4)`` or rotation matrices ``(..., 3, 3)`` → unit quaternions,
+    float64."""
+    t = as_float_tensor(q, name, dtype=torch.float64)
+    if t.ndim >= 2 and tuple(t.shape[-2:]) == (3, 3):
+        return matrix_to_quaternion(t)
+    if t.ndim < 1 or t.shape[-1] != 4:
+        raise ValueError(
+            f"{name}: expected quaternions (..., 4) as (w, x, y, z) or rotation matrices (..., 3, 3), "
+            f"got shape {tuple(t.shape)}"
+        )
+    t = check_unit_quaternion(t, name)
+    return t / torch.linalg.vector_norm(t, dim=-1, keepdim=True)
+
+
+def decompose_swing_twist(q: object) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Elevation, plane of elevation and twist, each ``(...)`` in degrees, of shoulder rotations.
+
+    The inverse of :func:`compose_swing_twist` (whose docstring states the convention). At
+    ``θ = 180°`` the plane is undefined (it comes from ``atan2`` of tiny numbers; values stay
+    finite).
+
+    Args:
+        q: unit quaternions ``(..., 4)`` (w, x, y, z) or rotation matrices ``(..., 3, 3)``,
+            float32 or float64; ``q`` and ``−q`` give the same result.
+
+    Returns:
+        ``(elevation_deg in [0, 180], plane_deg in (−180, 180], twist_deg in [−180, 180])``,
+        float64.
+
+    Example:
+        >>> q = compose_swing_twist(torch.tensor(90.0), torch.tensor(0.0), torch.tensor(30.0))
+        >>> [round(float(v), 6) + 0.0 for v in decompose_swing_twist(q)]
+        [90.0, 0.0, 30.0]
+    """
+    q = _unit_quaternions64(q)
+    ex = torch.tensor([1.0, 0.0, 0.0], dtype=q.dtype).expand(*q.shape[:-1], 3)
+    d = quaternion_apply(q, ex)
+    th = torch.atan2(torch.hypot(d[..., 0], d[..., 2]), -d[..., 1])
+    ph = torch.atan2(d[..., 0], d[..., 2])
+    q_swing = _swing_quaternion(th, ph)
+    base = quaternion_multiply(q_swing, _REST_Q.expand_as(q_swing))
+    q_tw = quaternion_multiply(quaternion_conjugate(base), q)
+    sign = torch.where(q_tw[..., 0] < 0, -1.0, 1.0).to(q.dtype)
+    tw = 2.0 * torch.atan2(sign * q_tw[..., 1], q_tw[..., 0].abs())
+    return torch.rad2deg(th), torch.rad2deg(ph), torch.rad2deg(tw)

@@ -11,6 +11,7 @@ Quaternions are (w, x, y, z), real part first, shape ``(..., 4)``, in the ISB th
 :mod:`armtrack.limits.frames`; angles are in degrees unless a name ends in ``_rad``.
 """
 
+from armtrack.limits.rotations import compose_swing_twist, decompose_swing_twist
 from armtrack.limits.synth.dataset import (
     SET_NAMES,
     SyntheticSubjectFiles,
@@ -19,12 +20,7 @@ from armtrack.limits.synth.dataset import (
     load_synthetic_subject,
     write_synthetic_subject,
 )
-from armtrack.limits.synth.subject import (
-    SubjectROM,
-    SyntheticSubject,
-    compose_swing_twist,
-    decompose_swing_twist,
-)
+from armtrack.limits.synth.subject import SubjectROM, SyntheticSubject
 from armtrack.limits.synth.trials import THORAX_MARKER_POSITIONS_MM, Trials, generate_trials
 
 __all__ = [

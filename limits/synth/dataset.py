@@ -23,12 +23,12 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from armtrack.limits.rotations import canonical_quaternion, quaternion_multiply, random_quaternion
-from armtrack.limits.synth.subject import SubjectROM, SyntheticSubject
-from armtrack.limits.synth.trials import MARKER_ORDER, PART_FRACTIONS, generate_trials
 
 from armtrack.config import load_config, save_config
 from armtrack.fileio import atomic_write
+from armtrack.limits.rotations import canonical_quaternion, quaternion_multiply, random_quaternion
+from armtrack.limits.synth.subject import SubjectROM, SyntheticSubject
+from armtrack.limits.synth.trials import MARKER_ORDER, PART_FRACTIONS, generate_trials
 
 __all__ = [
     "SET_NAMES",

@@ -7,7 +7,8 @@ real part first, shape ``(..., 4)``; angles are in degrees unless a name ends in
 
 Swing and twist
 ---------------
-The humerus direction is ``d = R[:, 0]``.
+(:func:`armtrack.limits.rotations.compose_swing_twist` and ``decompose_swing_twist``.) The humerus
+direction is ``d = R[:, 0]``.
 
 * **elevation** ``θ`` — the angle between ``d`` and ``−Y`` (arm hanging), in ``[0°, 180°]``;
 * **plane of elevation** ``φ = atan2(d·X, d·Z)`` — 0° abduction (lateral, +Z), +90° flexion
@@ -44,28 +45,20 @@ from collections.abc import Callable
 
 import numpy as np
 import torch
-from armtrack.limits.frames import REST_ROTATION
-from armtrack.limits.rotations import (
-    canonical_quaternion,
-    geodesic_angle,
-    matrix_to_quaternion,
-    quaternion_apply,
-    quaternion_conjugate,
-    quaternion_multiply,
-    random_quaternion,
-)
 from pydantic import model_validator
 from pydantic.dataclasses import dataclass
 
 from armtrack.checks import as_float_tensor, check_unit_quaternion, flatten_batch
 from armtrack.config import STRICT
+from armtrack.limits.rotations import (
+    compose_swing_twist,
+    decompose_swing_twist,
+    geodesic_angle,
+    matrix_to_quaternion,
+    random_quaternion,
+)
 
-__all__ = [
-    "SubjectROM",
-    "SyntheticSubject",
-    "compose_swing_twist",
-    "decompose_swing_twist",
-]
+__all__ = ["SubjectROM", "SyntheticSubject"]
 
 #: Planes of elevation (degrees) of the eight ``elevation_max_*`` knots, in field order.
 KNOT_PLANES_DEG = (0.0, 45.0, 90.0, 135.0, 180.0, 225.0, 270.0, 315.0)
@@ -233,9 +226,6 @@ def _twist_np(
     return c, h
 
 
-_REST_Q = matrix_to_quaternion(REST_ROTATION)
-
-
 def _to_quaternion(q: object, name: str = "q") -> torch.Tensor:
     """Accept unit quaternions ``(..., 4)`` or rotation matrices ``(..., 3, 3)``; float64 out."""
     t = as_float_tensor(q, name, dtype=torch.float64)
@@ -248,67 +238,6 @@ def _to_quaternion(q: object, name: str = "q") -> torch.Tensor:
         )
     t = check_unit_quaternion(t, name)
     return t / torch.linalg.vector_norm(t, dim=-1, keepdim=True)
-
-
-def compose_swing_twist(
-    elevation_deg: torch.Tensor, plane_deg: torch.Tensor, twist_deg: torch.Tensor
-) -> torch.Tensor:
-    """Quaternions ``(..., 4)`` (w, x, y, z) of ``R = S(θ, φ) · REST_ROTATION · Rx(τ)``.
-
-    Args:
-        elevation_deg: ``θ (...)`` in degrees.
-        plane_deg: ``φ (...)`` in degrees.
-        twist_deg: ``τ (...)`` in degrees (broadcast together with the others).
-
-    Returns:
-        Canonical unit quaternions ``(..., 4)``, float64.
-
-    Example:
-        >>> from armtrack.limits.frames import REST_ROTATION
-        >>> from armtrack.limits.rotations import quaternion_to_matrix
-        >>> q = compose_swing_twist(torch.tensor(0.0), torch.tensor(0.0), torch.tensor(0.0))
-        >>> bool(torch.allclose(quaternion_to_matrix(q), REST_ROTATION))
-        True
-    """
-    th, ph, tw = (
-        torch.deg2rad(torch.as_tensor(v, dtype=torch.float64))
-        for v in (elevation_deg, plane_deg, twist_deg)
-    )
-    th, ph, tw = torch.broadcast_tensors(th, ph, tw)
-    s, z = torch.sin(0.5 * th), torch.zeros_like(th)
-    q_swing = torch.stack((torch.cos(0.5 * th), -torch.cos(ph) * s, z, torch.sin(ph) * s), dim=-1)
-    q_twist = torch.stack((torch.cos(0.5 * tw), torch.sin(0.5 * tw), z, z), dim=-1)
-    q = quaternion_multiply(quaternion_multiply(q_swing, _REST_Q.expand_as(q_swing)), q_twist)
-    return canonical_quaternion(q)
-
-
-def decompose_swing_twist(q: object) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Elevation, plane of elevation and twist, all ``(...)`` in degrees, of shoulder rotations.
-
-    Args:
-        q: unit quaternions ``(..., 4)`` (w, x, y, z) or rotation matrices ``(..., 3, 3)``;
-            ``q`` and ``−q`` give the same result.
-
-    Returns:
-        ``(elevation_deg in [0, 180], plane_deg in (−180, 180], twist_deg in [−180, 180])``.
-
-    Example:
-        >>> q = compose_swing_twist(torch.tensor(90.0), torch.tensor(0.0), torch.tensor(30.0))
-        >>> [round(float(v), 6) + 0.0 for v in decompose_swing_twist(q)]
-        [90.0, 0.0, 30.0]
-    """
-    q = _to_quaternion(q)
-    ex = torch.tensor([1.0, 0.0, 0.0], dtype=q.dtype).expand(*q.shape[:-1], 3)
-    d = quaternion_apply(q, ex)
-    th = torch.atan2(torch.hypot(d[..., 0], d[..., 2]), -d[..., 1])
-    ph = torch.atan2(d[..., 0], d[..., 2])
-    s, z = torch.sin(0.5 * th), torch.zeros_like(th)
-    q_swing = torch.stack((torch.cos(0.5 * th), -torch.cos(ph) * s, z, torch.sin(ph) * s), dim=-1)
-    base = quaternion_multiply(q_swing, _REST_Q.expand_as(q_swing))
-    q_tw = quaternion_multiply(quaternion_conjugate(base), q)
-    sign = torch.where(q_tw[..., 0] < 0, -1.0, 1.0).to(q.dtype)
-    tw = 2.0 * torch.atan2(sign * q_tw[..., 1], q_tw[..., 0].abs())
-    return torch.rad2deg(th), torch.rad2deg(ph), torch.rad2deg(tw)
 
 
 class SyntheticSubject:
@@ -554,8 +483,8 @@ class SyntheticSubject:
     def boundary_distance_deg(self, q: object) -> torch.Tensor:
         """Signed geodesic distance (degrees) to the boundary of the valid set, ``(...)``; > 0 inside.
 
-        Accurate to a few hundredths of a degree, 0.3° at worst (a bank of boundary samples searched by |q·b| (sign-invariant),
-        then Levenberg–Marquardt on the boundary's parametrisation).
+        Approximate: a bank of boundary samples searched by ``|q·b|`` (sign-invariant), then
+        Levenberg–Marquardt on the boundary's parametrisation.
         """
 
         def fn(flat: torch.Tensor) -> torch.Tensor:

@@ -33,13 +33,15 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
+
 from armtrack.limits.rotations import (
     canonical_quaternion,
+    compose_swing_twist,
     geodesic_angle,
     quaternion_to_matrix,
     slerp,
 )
-from armtrack.limits.synth.subject import SyntheticSubject, compose_swing_twist
+from armtrack.limits.synth.subject import SyntheticSubject
 
 __all__ = ["THORAX_MARKER_POSITIONS_MM", "Trials", "generate_trials"]
 
@@ -188,7 +190,7 @@ def generate_trials(
 
     Args:
         subject: the ground-truth shoulder.
-        n_frames: the number of frames (split 30% / 30% / 40%, see the module docstring).
+        n_frames: the number of frames (split by :data:`PART_FRACTIONS`: 20% / 20% / 60%).
         noise_mm: standard deviation of the Gaussian noise added to every marker coordinate.
         seed: random seed; the same seed gives the same trials.
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 import torch
+
 from armtrack.limits import JointLimitModel
 from armtrack.limits.synth import SyntheticSubject
 

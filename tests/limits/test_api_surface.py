@@ -9,9 +9,9 @@ import subprocess
 import sys
 
 import pytest
-from armtrack.limits import io as limits_io
 
 from armtrack import limits
+from armtrack.limits import io as limits_io
 
 PUBLIC = {
     "REST_ROTATION",
@@ -66,8 +66,11 @@ PUBLIC_IO = {
 # The modules this suite owns the tests of, with their literal __all__.
 MODULE_ALL = {
     "armtrack.limits.rotations": {
+        "REST_ROTATION",
         "axis_angle_to_quaternion",
         "canonical_quaternion",
+        "compose_swing_twist",
+        "decompose_swing_twist",
         "geodesic_angle",
         "matrix_to_quaternion",
         "quaternion_angle",
@@ -147,11 +150,13 @@ def test_convention_stated_in_docstrings() -> None:
 
 
 def test_limits_never_imports_tracker() -> None:
+    """Every limits module, imported in a fresh interpreter, loads no tracker, OpenCV or open3d."""
     code = (
-        "import sys, pkgutil, importlib, armtrack.limits, armtrack.limits.io\n"
-        "for m in ('armtrack.limits.rotations', 'armtrack.checks', 'armtrack.limits.frames', 'armtrack.limits.chart', 'armtrack.limits.io'):\n"
-        "    importlib.import_module(m)\n"
-        "bad = sorted(m for m in sys.modules if m.startswith('armtrack.tracker'))\n"
+        "import sys, pkgutil, importlib, armtrack.limits\n"
+        "for m in pkgutil.walk_packages(armtrack.limits.__path__, 'armtrack.limits.'):\n"
+        "    importlib.import_module(m.name)\n"
+        "bad = sorted(m for m in sys.modules if m.startswith('armtrack.tracker')\n"
+        "             or m.split('.')[0] in ('cv2', 'open3d'))\n"
         "print(','.join(bad))\n"
         "sys.exit(1 if bad else 0)\n"
     )

@@ -7,6 +7,9 @@ import math
 import numpy as np
 import pytest
 import torch
+from hypothesis import given
+from hypothesis import strategies as st
+
 from armtrack.limits.chart import CHARTS, Chart
 from armtrack.limits.rotations import (
     axis_angle_to_quaternion,
@@ -15,8 +18,6 @@ from armtrack.limits.rotations import (
     quaternion_multiply,
     random_quaternion,
 )
-from hypothesis import given
-from hypothesis import strategies as st
 
 F64 = torch.float64
 

@@ -8,7 +8,6 @@ import re
 import numpy as np
 import pytest
 import torch
-from armtrack.limits.rotations import matrix_to_quaternion, quaternion_multiply, random_quaternion
 from hypothesis import given
 from hypothesis import strategies as st
 
@@ -21,6 +20,7 @@ from armtrack.checks import (
     check_unit_quaternion,
     flatten_batch,
 )
+from armtrack.limits.rotations import matrix_to_quaternion, quaternion_multiply, random_quaternion
 
 # ---------------------------------------------------------------- as_float_tensor
 

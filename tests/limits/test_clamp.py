@@ -13,6 +13,7 @@ from pathlib import Path
 
 import pytest
 import torch
+
 from armtrack.limits import (
     JointLimitModel,
     ModelFileError,

@@ -6,6 +6,7 @@ import math
 
 import pytest
 import torch
+
 from armtrack.limits.evaluate import METRICS, LimitLike, evaluate, format_table
 from armtrack.limits.synth import SyntheticSubject, generate_test_poses, write_synthetic_subject
 

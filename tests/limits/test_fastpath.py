@@ -11,9 +11,11 @@ import math
 
 import pytest
 import torch
+
 from armtrack.limits import JointLimitModel, random_quaternion
 from armtrack.limits.chart import Chart
-from armtrack.limits.field import _FAST_CHUNK, BlobField, blob_level, blob_level_and_grad
+from armtrack.limits.field import FAST_CHUNK as _FAST_CHUNK
+from armtrack.limits.field import BlobField, blob_level, blob_level_and_grad
 
 
 @pytest.fixture(scope="module")
@@ -135,3 +137,21 @@ def test_unchecked_path_does_not_validate(model: JointLimitModel) -> None:
     with pytest.raises(ValueError, match="unit quaternions"):
         model.penalty(q)
     assert model.penalty(q, check=False).shape == (1,)
+
+
+def test_one_tensor_cache_entry_per_dtype_and_device(model: JointLimitModel) -> None:
+    """The model's tensors are built once per (dtype, device) and then reused."""
+    fresh = JointLimitModel.from_dict(model.to_dict())
+    q = random_quaternion(20, generator=torch.Generator().manual_seed(8), dtype=torch.float64)
+    for qq in (q, q.float(), q, q.float()):
+        fresh.penalty(qq, check=False)
+        fresh.contains(qq)
+        fresh.project(qq)
+    cpu = torch.device("cpu")
+    assert sorted(fresh._tensors.built(), key=str) == [(torch.float32, cpu), (torch.float64, cpu)]
+    on = fresh._on(q)
+    assert fresh._on(q.clone()) is on and on.tables is on.tables
+    assert (
+        on.field.centres.dtype == torch.float64
+        and fresh._on(q.float()).chart.centre.dtype == torch.float32
+    )

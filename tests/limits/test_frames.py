@@ -14,6 +14,9 @@ import math
 import numpy as np
 import pytest
 import torch
+from hypothesis import given
+from hypothesis import strategies as st
+
 from armtrack.limits.frames import (
     REST_ROTATION,
     THORAX_MARKERS,
@@ -23,8 +26,6 @@ from armtrack.limits.frames import (
     thorax_frame,
 )
 from armtrack.limits.rotations import matrix_to_quaternion, quaternion_to_matrix, random_quaternion
-from hypothesis import given
-from hypothesis import strategies as st
 
 F64 = torch.float64
 THORAX = {

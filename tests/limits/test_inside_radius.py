@@ -12,9 +12,13 @@ import math
 
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
 from armtrack.limits import JointLimitModel, random_quaternion
 from armtrack.limits.chart import Chart
-from armtrack.limits.field import _FAST_CHUNK, BlobField
+from armtrack.limits.field import FAST_CHUNK as _FAST_CHUNK
+from armtrack.limits.field import BlobField
 from armtrack.limits.rotations import (
     axis_angle_to_quaternion,
     geodesic_angle,
@@ -22,8 +26,6 @@ from armtrack.limits.rotations import (
     quaternion_to_matrix,
 )
 from armtrack.limits.synth import SyntheticSubject
-from hypothesis import given, settings
-from hypothesis import strategies as st
 
 
 @pytest.fixture(scope="module")

@@ -13,6 +13,7 @@ import math
 
 import pytest
 import torch
+
 from armtrack.limits import JointLimitModel, random_quaternion
 from armtrack.limits.lookup import INSIDE, OUTSIDE, UNCERTAIN, LookupGrid
 from armtrack.limits.model import _LOOKUP_MIN_BATCH
@@ -95,7 +96,7 @@ def test_model_contains_uses_the_grid_and_agrees(model: JointLimitModel) -> None
         _LOOKUP_MIN_BATCH + 1000, generator=torch.Generator().manual_seed(2), dtype=torch.float64
     )
     got = fresh.contains(q)
-    assert fresh._lookup, "a batch this large builds the lookup grid"
+    assert fresh._on(q).lookup is not None, "a batch this large builds the lookup grid"
     assert torch.equal(got, fresh.level(q) >= 0)
     # and small batches afterwards go through the same grid
     assert torch.equal(fresh.contains(q[:10]), fresh.level(q[:10]) >= 0)

@@ -12,6 +12,9 @@ from pathlib import Path
 
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
 from armtrack.limits import (
     JointLimitModel,
     ModelFileError,
@@ -22,8 +25,6 @@ from armtrack.limits import (
     random_quaternion,
 )
 from armtrack.limits.synth import SyntheticSubject
-from hypothesis import given, settings
-from hypothesis import strategies as st
 
 FAST = {"guided": {"steps": 60, "refine_rounds": 0}}
 
@@ -285,10 +286,45 @@ def test_bad_model_files(model: JointLimitModel, tmp_path: Path, case: str, need
     assert str(p) in str(err.value) and "\n" not in str(err.value)
 
 
+@pytest.mark.parametrize(
+    "case, needle",
+    [
+        (
+            "wrong format",
+            r"format: expected 'armtrack\.limits/joint-limit-model', got 'something/else'",
+        ),
+        ("missing format", r"missing format; expected 'armtrack\.limits/joint-limit-model'"),
+        ("not an object", r"expected a JSON object .* got a JSON list"),
+        ("unknown schema", r"schema version 99 is not supported .*refit the model .*upgrade"),
+        ("corrupt", r"not valid JSON .*refit it"),
+    ],
+)
+def test_model_file_messages_name_the_problem_and_the_fix(
+    model: JointLimitModel, tmp_path: Path, case: str, needle: str
+) -> None:
+    """Regression: a wrong ``format`` value was reported as "missing format"."""
+    p = tmp_path / "m.json"
+    d = model.to_dict()
+    if case == "wrong format":
+        d["format"] = "something/else"
+    elif case == "missing format":
+        del d["format"]
+    elif case == "unknown schema":
+        d["schema_version"] = 99
+    text = json.dumps([d] if case == "not an object" else d, default=str)
+    p.write_text("{not json" if case == "corrupt" else text)
+    with pytest.raises(ModelFileError, match=needle) as err:
+        JointLimitModel.load(p)
+    msg = str(err.value)
+    assert msg.startswith(f"{p}: ") and "\n" not in msg
+    if case == "wrong format":
+        assert "missing" not in msg, msg
+
+
 def test_save_is_atomic(
     model: JointLimitModel, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    import armtrack.limits.model as lm
+    import armtrack.limits.model_file as lm
 
     p = tmp_path / "m.json"
     model.save(p)

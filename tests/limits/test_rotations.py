@@ -12,6 +12,11 @@ import math
 import numpy as np
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy import stats
+from scipy.spatial.transform import Rotation
+
 from armtrack.limits.rotations import (
     axis_angle_to_quaternion,
     canonical_quaternion,
@@ -28,10 +33,6 @@ from armtrack.limits.rotations import (
     sign_consistent,
     slerp,
 )
-from hypothesis import given, settings
-from hypothesis import strategies as st
-from scipy import stats
-from scipy.spatial.transform import Rotation
 
 F64 = torch.float64
 SHAPES = [(), (5,), (3, 4, 5)]
@@ -548,3 +549,103 @@ def test_slerp_identical_endpoints_and_scalar_t() -> None:
     for t in (0.0, 0.25, 1.0):
         assert_close(slerp(q, q, t), q, 1e-12, f"slerp(q, q, {t})")
         assert_close(slerp(q, -q, t), q, 1e-12, f"slerp(q, −q, {t})")
+
+
+# ------------------------------------------------------------------------------ swing and twist
+
+SWING_SHAPES = [(), (3, 4, 5)]
+SWING_SHAPE_IDS = ["scalar", "3x4x5"]
+SWING_DTYPES = [torch.float32, torch.float64]
+
+
+def _unit_from(values: list[float], shape: tuple[int, ...], dtype: torch.dtype) -> torch.Tensor:
+    """Hypothesis draws → unit quaternions ``(*shape, 4)`` (rows repeat the drawn values)."""
+    n = math.prod(shape)
+    v = torch.tensor(values, dtype=F64).reshape(-1, 4)
+    v = v.repeat((n + v.shape[0] - 1) // v.shape[0], 1)[:n]
+    v = v / torch.linalg.vector_norm(v, dim=-1, keepdim=True)
+    return v.reshape(*shape, 4).to(dtype)
+
+
+_COMPONENTS = st.lists(
+    st.floats(-1.0, 1.0, allow_nan=False, width=32), min_size=4, max_size=4
+).filter(lambda c: sum(x * x for x in c) > 1e-2)
+
+
+@pytest.mark.parametrize("dtype", SWING_DTYPES, ids=["float32", "float64"])
+@pytest.mark.parametrize("shape", SWING_SHAPES, ids=SWING_SHAPE_IDS)
+@settings(max_examples=40, deadline=None)
+@given(components=st.lists(_COMPONENTS, min_size=1, max_size=6))
+def test_compose_after_decompose_is_identity_up_to_sign(
+    shape: tuple[int, ...], dtype: torch.dtype, components: list[list[float]]
+) -> None:
+    from armtrack.limits.rotations import compose_swing_twist, decompose_swing_twist
+
+    q = _unit_from([c for row in components for c in row], shape, dtype)
+    th, ph, tw = decompose_swing_twist(q)
+    assert th.shape == ph.shape == tw.shape == shape and th.dtype == F64
+    back = compose_swing_twist(th, ph, tw)
+    assert back.shape == (*shape, 4) and back.dtype == F64
+    want = q.to(F64) / torch.linalg.vector_norm(q.to(F64), dim=-1, keepdim=True)
+    close_up_to_sign(back.reshape(-1, 4), want.reshape(-1, 4), 1e-9, "compose(decompose(q))")
+    # the double cover: -q gives the same angles (a twist of exactly ±180° may come back as ∓180°)
+    for a, b in zip(decompose_swing_twist(-q), (th, ph, tw), strict=True):
+        assert_close(torch.remainder(a - b + 180.0, 360.0) - 180.0, 0.0 * b, 1e-9, "decompose(-q)")
+
+
+@pytest.mark.parametrize("dtype", SWING_DTYPES, ids=["float32", "float64"])
+@pytest.mark.parametrize("shape", SWING_SHAPES, ids=SWING_SHAPE_IDS)
+@settings(max_examples=40, deadline=None)
+@given(
+    elev=st.floats(1.0, 179.0),
+    plane=st.floats(-179.0, 179.0),
+    twist=st.floats(-179.0, 179.0),
+)
+def test_decompose_after_compose_is_identity(
+    shape: tuple[int, ...], dtype: torch.dtype, elev: float, plane: float, twist: float
+) -> None:
+    """Away from the singular swings (hanging arm, arm straight up) the angles come back."""
+    from armtrack.limits.rotations import compose_swing_twist, decompose_swing_twist
+
+    angles = [torch.full(shape, v, dtype=dtype) for v in (elev, plane, twist)]
+    q = compose_swing_twist(*angles)
+    assert q.shape == (*shape, 4)
+    # float32 inputs are rounded to float32 first; the maths run in float64
+    got = decompose_swing_twist(q.to(dtype))
+    tol = 1e-3 if dtype == torch.float32 else 1e-8
+    for g, a, name in zip(got, angles, ("elevation", "plane", "twist"), strict=True):
+        assert_close(g, a.to(F64), tol, name)
+
+
+def test_convention_swing_twist_axes() -> None:
+    """Rest is REST_ROTATION; elevation 90° in plane 0° points the humerus lateral (+Z), plane
+    90° forward (+X); positive twist turns the forearm from forward toward lateral."""
+    from armtrack.limits import frames
+    from armtrack.limits.rotations import REST_ROTATION, compose_swing_twist
+
+    def rot(e: float, p: float, t: float) -> torch.Tensor:
+        return quaternion_to_matrix(
+            compose_swing_twist(torch.tensor(e), torch.tensor(p), torch.tensor(t))
+        )
+
+    assert frames.REST_ROTATION is REST_ROTATION
+    assert_close(rot(0.0, 0.0, 0.0), REST_ROTATION, 1e-12, "rest")
+    assert_close(rot(90.0, 0.0, 0.0)[:, 0], torch.tensor([0.0, 0.0, 1.0]), 1e-12, "abduction")
+    assert_close(rot(90.0, 90.0, 0.0)[:, 0], torch.tensor([1.0, 0.0, 0.0]), 1e-12, "flexion")
+    # the forearm (flexed 90°) is −a3 = +X at rest; external rotation of 90° turns it to +Z
+    assert_close(-rot(0.0, 0.0, 90.0)[:, 2], torch.tensor([0.0, 0.0, 1.0]), 1e-12, "twist")
+
+
+def test_swing_twist_accepts_matrices_and_stays_importable_from_synth() -> None:
+    from armtrack.limits import synth
+    from armtrack.limits.rotations import compose_swing_twist, decompose_swing_twist
+
+    assert synth.compose_swing_twist is compose_swing_twist
+    assert synth.decompose_swing_twist is decompose_swing_twist
+    q = random_quaternion(3, 4, generator=torch.Generator().manual_seed(3), dtype=F64)
+    for a, b in zip(
+        decompose_swing_twist(quaternion_to_matrix(q)), decompose_swing_twist(q), strict=True
+    ):
+        assert_close(a, b, 1e-9, "matrix input")
+    with pytest.raises(ValueError, match=r"\(\.\.\., 4\)"):
+        decompose_swing_twist(torch.zeros(3, 5, dtype=F64))

@@ -7,6 +7,10 @@ import math
 import numpy as np
 import pytest
 import torch
+from hypothesis import given
+from hypothesis import strategies as st
+
+from armtrack.config import ConfigError, load_config, save_config
 from armtrack.limits.frames import REST_ROTATION, frames_from_markers, thorax_frame
 from armtrack.limits.rotations import (
     geodesic_angle,
@@ -26,10 +30,6 @@ from armtrack.limits.synth import (
     write_synthetic_subject,
 )
 from armtrack.limits.synth.trials import FOREARM_MM, UPPER_ARM_MM
-from hypothesis import given
-from hypothesis import strategies as st
-
-from armtrack.config import ConfigError, load_config, save_config
 
 REPO_CONFIG = "configs/subjects/default.yaml"
 
