@@ -2,7 +2,7 @@
 
 Each figure stands beside a plain baseline measured in the same run where one exists:
 
-* ``fit`` — ``armtrack limits fit``'s path (:func:`armtrack.limits.cli.fit_files`, default config) on the
+* ``fit`` — ``armtrack limits fit``'s path (:func:`armtrack.limits.workflows.fit_files`, default config) on the
   default synthetic subject's ``trials.csv`` (``--frames``, default 24 000); baselines: fitting
   the three baseline models on the same frames;
 * ``contains`` — the model's lookup grid (:meth:`JointLimitModel.contains`) vs the exact field
@@ -42,12 +42,11 @@ import torch
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from armtrack.fileio import json_safe  # noqa: E402
 from armtrack.limits import JointLimitModel, random_quaternion  # noqa: E402
 from armtrack.limits.baselines import EulerBox, NearestNeighbourField, SwingTwistCone  # noqa: E402
-from armtrack.limits.cli import _trial_quaternions, fit_files  # noqa: E402
 from armtrack.limits.synth import SyntheticSubject, write_synthetic_subject  # noqa: E402
-
-from armtrack.fileio import json_safe  # noqa: E402
+from armtrack.limits.workflows import fit_files, trial_quaternions  # noqa: E402
 
 
 def best_of(fn: Callable[[], Any], repeat: int) -> tuple[float, Any]:
@@ -130,7 +129,7 @@ def main(argv: list[str] | None = None) -> int:
                     time.perf_counter() - t0,
                     primitives=model.blobs.n_primitives,
                 )
-        q_trials, _ = _trial_quaternions(model, subject)
+        q_trials, _ = trial_quaternions(model, subject)
     baselines = {}
     for cls in (EulerBox, SwingTwistCone, NearestNeighbourField):
         t0 = time.perf_counter()

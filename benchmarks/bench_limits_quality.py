@@ -20,13 +20,13 @@ import time
 from pathlib import Path
 
 import torch
+
+from armtrack.fileio import atomic_write
 from armtrack.limits import JointLimitModel, frames_from_markers
 from armtrack.limits.baselines import EulerBox, NearestNeighbourField, SwingTwistCone
 from armtrack.limits.evaluate import evaluate, format_table
 from armtrack.limits.io import read_markers_csv
 from armtrack.limits.synth import SubjectROM, load_synthetic_subject, write_synthetic_subject
-
-from armtrack.fileio import atomic_write
 
 COLUMNS = (
     "iou",

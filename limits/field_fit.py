@@ -4,26 +4,18 @@ Two methods, both on chart points (see :mod:`armtrack.limits.chart`), both deter
 
 ``paper``
     The seed paper's method: boundary points by overlapping angular sectors
-    (:func:`armtrack.limits.boundary.stereoradian_boundary`); one primitive at the centre of mass; energy
-    ``E = mean (f − iso)² + α·mean e² + β·mean |c − c̄|²`` over the boundary points; repeated
-    subdivision into 6 of the primitive with the worst local error; cleaning (radius > 1, centre
-    farther than 1 from the centre of mass, or fewer than ``min_points`` boundary points — lengths
-    in units of the chart ball's radius); a final least-squares fit.
+    (:func:`armtrack.limits.boundary.stereoradian_boundary`), one primitive at their centre of
+    mass, repeated subdivision of the worst primitive, cleaning, a final least-squares fit.
 
 ``guided`` (default)
-    The paper's own future work asks for precision where data have gaps and densities vary. The
-    boundary points alone say where the surface is, not which side is inside, and sparse sectors
-    let the surface balloon or dent. The guided method also uses *every* sample: the samples are
-    voxelised in the chart, gaps are closed morphologically (dilate, fill what the outside cannot
-    reach, erode), and the closed set labels the voxel centres inside or outside. Primitives are
-    seeded by a greedy sphere packing of the closed set (distance transform), then centres and
-    radii are fitted by a logistic loss on the level ``g = log f − log iso`` (inside vertices
-    positive, outside vertices negative, samples above a small negative margin — the outermost
-    samples are the noisiest) plus the paper's α and β terms; rounds add primitives where inside
-    vertices are still missed, and the held-out vertices' error picks the round to keep
-    (validation stopping).
+    Also uses *every* sample, not only the boundary points: the samples are voxelised in the
+    chart, gaps closed morphologically, the voxel centres labelled inside or outside; primitives
+    seeded by a sphere packing are fitted by a logistic loss on the level; refinement rounds add
+    primitives where inside vertices are missed; held-out vertices pick the round to keep.
 
-Both return a :class:`armtrack.limits.field.BlobField` and a JSON-friendly report.
+How each works, and why: docs/limits_guided_fit.md. Both return a :class:`armtrack.limits.field.BlobField` and a JSON-friendly report, and report
+progress (:class:`FitProgress`) once per round to an optional callback; the callback only
+observes, the result is the same with or without one.
 """
 
 from __future__ import annotations
@@ -31,19 +23,62 @@ from __future__ import annotations
 import logging
 import math
 import time
+from collections.abc import Callable
+from dataclasses import dataclass as plain_dataclass
 from typing import Any, Literal
 
 import torch
 import torch.nn.functional as F
-from armtrack.limits.boundary import stereoradian_boundary
-from armtrack.limits.field import BlobField, _activations, blob_level
 from pydantic.dataclasses import dataclass
 
 from armtrack.config import STRICT
+from armtrack.limits.boundary import stereoradian_boundary
+from armtrack.limits.field import BlobField, activations, blob_level
 
-__all__ = ["GuidedFitConfig", "PaperFitConfig", "fit_guided", "fit_paper"]
+__all__ = [
+    "FitProgress",
+    "GuidedFitConfig",
+    "PaperFitConfig",
+    "ProgressCallback",
+    "fit_guided",
+    "fit_paper",
+]
 
 log = logging.getLogger(__name__)
+
+
+@plain_dataclass(frozen=True)
+class FitProgress:
+    """Where a fit stands after one round (the first optimisation is round 0).
+
+    Attributes:
+        round: the round just finished: a refinement round (guided), a subdivision (paper), or
+            the cleaning / final fit after them.
+        max_rounds: the last round number the fit may reach (it can stop earlier).
+        n_primitives: primitives of the surface fitted in that round.
+        loss: the round's loss (guided: logistic loss; paper: energy), unitless.
+    """
+
+    round: int
+    max_rounds: int
+    n_primitives: int
+    loss: float
+
+
+#: Called with a :class:`FitProgress` once per round; it must not change the fit's tensors.
+ProgressCallback = Callable[[FitProgress], None]
+
+
+def _reporter(
+    progress: ProgressCallback | None, max_rounds: int
+) -> Callable[[int, int, float], None]:
+    cb = progress
+
+    def report(round_: int, n_primitives: int, loss: float) -> None:
+        if cb is not None:
+            cb(FitProgress(round_, max_rounds, int(n_primitives), float(loss)))
+
+    return report
 
 
 @dataclass(config=STRICT)
@@ -95,15 +130,14 @@ class GuidedFitConfig:
     max_far_vertices: int = 8000
     """Other (easy) vertices used in training, reweighted to stand for all of them."""
     max_samples: int = 5000
-    """Samples used as inside points (a random subset when there are more). With 3,000 the
-    default subject's IoU varied with the seed between 0.895 and 0.908 (two of six seeds below
-    0.90); with 5,000 and the longer optimisation below, between 0.901 and 0.910 (seeds 0–11)."""
+    """Samples used as inside points (a random subset when there are more; more samples make
+    the result vary less with the seed)."""
     sample_weight: float = 0.5
     """Weight of the samples' loss relative to the vertices' loss."""
     sample_margin: float = 0.35
     """A sample counts as inside once its level exceeds ``−sample_margin`` (level units): the
-    outermost samples are the noisiest, and asking ``g > 0`` of them pushed the surface past the
-    data (false positives 3.5× the false negatives, mostly at high elevation)."""
+    outermost samples are the noisiest, and asking ``g > 0`` of them pushes the surface past the
+    data."""
     temperature: float = 6.0
     """Logistic scale on the level g (larger: a sharper inside/outside transition)."""
     alpha: float = 1e-4
@@ -131,7 +165,7 @@ class GuidedFitConfig:
     select_sample_weight: float = 0.0
     """Weight of the held-out samples' miss rate in the score that picks the round to keep (next
     to the held-out vertices' error). 0: vertices only — the miss rate rises as the surface
-    tightens toward the truth, so counting it stopped the refinement early."""
+    tightens toward the truth, so counting it stops the refinement early."""
     clean_min_samples: int = 3
     """Cleaning: primitives whose sphere holds fewer samples than this are removed."""
     train_dtype: Literal["float32", "float64"] = "float32"
@@ -166,9 +200,14 @@ def fit_paper(
     k: float = 5.0,
     iso: float = 1.0,
     unit: float = 1.0,
+    progress: ProgressCallback | None = None,
 ) -> tuple[BlobField, dict[str, Any]]:
-    """The paper's fit on chart points ``(n, 3)``; ``unit`` is the chart ball's radius."""
+    """The paper's fit on chart points ``(n, 3)``; ``unit`` is the chart ball's radius.
+
+    ``progress`` is called after the first fit, each subdivision and the final fit.
+    """
     t0 = time.perf_counter()
+    report_round = _reporter(progress, cfg.max_subdivisions + 1)
     x = points.to(torch.float64)
     cbar = x.mean(0)
     surf, _ = stereoradian_boundary(x, cbar, n_sectors=cfg.n_sectors, overlap=cfg.sector_overlap)
@@ -195,11 +234,12 @@ def fit_paper(
 
     centres, log_r, e_now = optimise(centres, log_r, cfg.steps_per_round)
     history = [e_now]
+    report_round(0, centres.shape[0], e_now)
     offsets = torch.cat((torch.eye(3), -torch.eye(3))).to(x)
     for _ in range(cfg.max_subdivisions):
         with torch.no_grad():
             e = torch.exp(log_r)
-            a = _activations(surf, centres, e, k)
+            a = activations(surf, centres, e, k)
             f = iso * torch.exp(torch.logsumexp(a, -1) - math.log(iso))
             owner = a.argmax(-1)
             err = torch.zeros(centres.shape[0], dtype=x.dtype).index_add_(0, owner, (f - iso) ** 2)
@@ -211,13 +251,14 @@ def fit_paper(
         cand_r = torch.cat((log_r[keep], kids_r))
         cand_c, cand_r, e_new = optimise(cand_c, cand_r, cfg.steps_per_round)
         history.append(e_new)
+        report_round(len(history) - 1, cand_c.shape[0], e_new)
         if e_new > e_now * (1 - cfg.rel_tol):
             break
         centres, log_r, e_now = cand_c, cand_r, e_new
     n_before = centres.shape[0]
     with torch.no_grad():
         e = torch.exp(log_r)
-        a = _activations(surf, centres, e, k)
+        a = activations(surf, centres, e, k)
         owner_counts = torch.bincount(a.argmax(-1), minlength=centres.shape[0])
         dist = torch.linalg.vector_norm(centres - cbar, dim=-1)
         keep = (e <= cfg.clean_max_radius * unit) & (dist <= cfg.clean_max_centre_distance * unit)
@@ -226,6 +267,7 @@ def fit_paper(
             keep = owner_counts == owner_counts.max()
     centres, log_r = centres[keep], log_r[keep]
     centres, log_r, e_final = optimise(centres, log_r, cfg.final_steps)
+    report_round(cfg.max_subdivisions + 1, centres.shape[0], e_final)
     field = BlobField(centres, torch.exp(log_r), k, iso)
     report = {
         "method": "paper",
@@ -332,9 +374,14 @@ def fit_guided(
     k: float = 5.0,
     iso: float = 1.0,
     seed: int = 0,
+    progress: ProgressCallback | None = None,
 ) -> tuple[BlobField, dict[str, Any]]:
-    """The guided fit on chart points ``(n, 3)`` (see the module docstring)."""
+    """The guided fit on chart points ``(n, 3)`` (see the module docstring).
+
+    ``progress`` is called after the first optimisation, each refinement round and the cleaning.
+    """
     t0 = time.perf_counter()
+    report_round = _reporter(progress, cfg.refine_rounds + 1)
     gen = torch.Generator().manual_seed(seed)
     x = points.to(torch.float64)
     cbar = x.mean(0)
@@ -413,7 +460,8 @@ def fit_guided(
             "val_sample_miss": ms,
         }
     ]
-    for _ in range(cfg.refine_rounds):
+    report_round(0, centres.shape[0], loss)
+    for round_ in range(1, cfg.refine_rounds + 1):
         if centres.shape[0] + 1 > cfg.max_primitives:
             break
         with torch.no_grad():
@@ -445,6 +493,7 @@ def fit_guided(
                 "val_sample_miss": ms,
             }
         )
+        report_round(round_, centres.shape[0], loss)
         if score(ev, ms) < best_score - 1e-4:
             best_score, best = score(ev, ms), (centres, log_r)
     centres, log_r = best
@@ -472,6 +521,7 @@ def fit_guided(
                 "cleaned": n_removed,
             }
         )
+        report_round(cfg.refine_rounds + 1, c2.shape[0], loss2)
         if score(ev2, ms2) <= best_score + 0.005:
             centres, log_r = c2, r2
     field = BlobField(centres.double(), torch.exp(log_r.double()), k, iso)

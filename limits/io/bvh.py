@@ -13,7 +13,7 @@ Conventions, written down once
 * ``End Site`` blocks become pseudo-joints named ``<parent>_End`` (position only).
 * BVH files do not state their length unit. The default is metres; CMU conversions are usually
   in the ASF unit (1/0.45 inch ≈ 56.4 mm; ``units="cmu"``), others in centimetres or inches.
-  An upper arm far from human size is logged as a warning naming the likely unit.
+  An upper arm far from human size is logged as a warning naming the ``--units`` to pass.
 
 Arm markers from a chain: ``shoulder`` is the named joint's position, ``elbow`` its child's,
 ``wrist`` its grandchild's (first child when there are several), and ``neck`` the position of the
@@ -28,8 +28,15 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
-from armtrack.limits.io.csv_markers import UNIT_TO_MM, MarkerData, MarkerFileError, unit_scale_to_mm
-from armtrack.limits.io.markerset import LabelledPoints, MarkerSet, apply_markerset
+
+from armtrack.limits.io.common import (
+    UNIT_TO_MM,
+    LabelledPoints,
+    MarkerData,
+    MarkerFileError,
+    warn_if_not_human_sized,
+)
+from armtrack.limits.io.markerset import MarkerSet, apply_markerset
 
 __all__ = [
     "BvhSkeleton",
@@ -261,10 +268,19 @@ def bvh_forward_kinematics(skel: BvhSkeleton) -> np.ndarray:
     return pos
 
 
+#: The length units a BVH file may be in (mm per unit); BVH does not record its own.
+BVH_UNITS = {**UNIT_TO_MM, "cmu": CMU_UNIT_MM}
+
+
 def _bvh_scale(units: str, path: Path) -> float:
-    if str(units).strip().lower() == "cmu":
-        return CMU_UNIT_MM
-    return unit_scale_to_mm(units, f"{path}: units (BVH states none; try 'm', 'cm', 'in' or 'cmu')")
+    key = str(units).strip().lower()
+    key = {"millimeters": "mm", "millimetres": "mm", "meters": "m", "metres": "m"}.get(key, key)
+    if key not in BVH_UNITS:
+        raise MarkerFileError(
+            f"{path}: --units: unknown length unit {units!r} (BVH states none); expected one of "
+            f"{', '.join(BVH_UNITS)}"
+        )
+    return BVH_UNITS[key]
 
 
 def read_bvh_points(path: str | Path, *, units: str = "m") -> LabelledPoints:
@@ -374,17 +390,9 @@ def read_bvh_markers(
     if gp >= 0:
         markers["neck"] = raw.points[:, gp, :].copy()
         labels["neck"] = [names[gp]]
-    upper = np.nanmedian(np.linalg.norm(markers["elbow"] - markers["shoulder"], axis=-1))
-    if np.isfinite(upper) and not 150.0 <= upper <= 500.0:
-        guess = {u: upper / scale * s for u, s in (*UNIT_TO_MM.items(), ("cmu", CMU_UNIT_MM))}
-        likely = min(guess, key=lambda u: abs(np.log(max(guess[u], 1e-9) / 300.0)))
-        log.warning(
-            "%s: upper arm is %.1f mm with units=%r, not human-sized; the file is probably in %r",
-            path,
-            upper,
-            units,
-            likely,
-        )
+    warn_if_not_human_sized(
+        markers, source=str(path), units=units, scale=scale, choices=BVH_UNITS, logger=log
+    )
     return MarkerData(
         markers=markers,
         frame_numbers=raw.frame_numbers,

@@ -1,7 +1,8 @@
 """C3D marker files, read with ezc3d.
 
 Uses ``POINT:LABELS`` (continued by ``LABELS2``, ``LABELS3`` … past 255 points), ``POINT:UNITS``
-(converted to millimetres), ``POINT:RATE`` and the header's first frame. Points that the file
+(converted to millimetres), ``POINT:RATE`` and the header's first frame. A file holding fewer
+frames than its header declares (truncated) is read with a warning naming both counts. Points that the file
 marks invalid (a negative residual) or that ezc3d gives as NaN are missing. Analog channels are
 ignored. Axes are the recording's own (usually Z up).
 """
@@ -12,8 +13,8 @@ import logging
 from pathlib import Path
 
 import numpy as np
-from armtrack.limits.io.csv_markers import MarkerFileError, unit_scale_to_mm
-from armtrack.limits.io.markerset import LabelledPoints
+
+from armtrack.limits.io.common import LabelledPoints, MarkerFileError, unit_scale_to_mm
 
 __all__ = ["read_c3d_points"]
 
@@ -30,12 +31,38 @@ def _param(group: dict, name: str) -> object | None:
     return value
 
 
+def _header_frames(path: Path) -> int | None:
+    """Frames the C3D header declares (last − first + 1), read from the raw bytes.
+
+    ezc3d shortens its header copy to the frames it could read, so a truncated file looks
+    whole there. ``None`` when the header cannot tell (unreadable, or a count past the 16-bit
+    header field, stored in ``POINT:FRAMES`` instead).
+    """
+    try:
+        with open(path, "rb") as f:
+            head = f.read(512)
+            param_block = head[0] if head else 0
+            f.seek(max(param_block - 1, 0) * 512)
+            param_head = f.read(4)
+    except OSError:
+        return None
+    if len(head) < 10 or len(param_head) < 4:
+        return None
+    order = "big" if param_head[3] == 86 else "little"  # 84 Intel, 85 DEC, 86 MIPS
+    first = int.from_bytes(head[6:8], order)
+    last = int.from_bytes(head[8:10], order)
+    if last >= 0xFFFF or last < first:
+        return None
+    return last - first + 1
+
+
 def read_c3d_points(path: str | Path, *, units: str | None = None) -> LabelledPoints:
     """Read every 3-D point of a C3D file.
 
     Args:
         path: the ``.c3d`` file.
-        units: override ``POINT:UNITS`` (for files that state it wrongly); default: the file's.
+        units: override ``POINT:UNITS`` (for files that state it wrongly; the ``--units``
+            option); default: the file's.
 
     Returns:
         :class:`armtrack.limits.io.markerset.LabelledPoints` with ``points`` ``(frames, points, 3)`` in mm,
@@ -79,7 +106,7 @@ def read_c3d_points(path: str | Path, *, units: str | None = None) -> LabelledPo
     if units is None and not file_unit:
         file_unit = "mm"
     unit = units or file_unit
-    scale = unit_scale_to_mm(unit, f"{path}: POINT:UNITS")
+    scale = unit_scale_to_mm(unit, f"{path}: --units" if units else f"{path}: POINT:UNITS")
     xyz = np.transpose(pts[:3], (2, 1, 0)).copy()  # (frames, points, 3)
     meta = c["data"].get("meta_points", {})
     res = meta.get("residuals") if isinstance(meta, dict) else None
@@ -89,6 +116,16 @@ def read_c3d_points(path: str | Path, *, units: str | None = None) -> LabelledPo
     rate = _param(group, "RATE")
     rate_hz = float(np.asarray(rate).reshape(-1)[0]) if rate is not None else None
     first = int(c["header"]["points"].get("first_frame", 0))
+    declared = _header_frames(path)
+    if declared is not None and declared != n_frames:
+        log.warning(
+            "%s: the header says %d frames but the file holds %d; the file is probably truncated "
+            "(an interrupted copy or download): using the %d frames it holds",
+            path,
+            declared,
+            n_frames,
+            n_frames,
+        )
     log.debug("%s: %d frames, %d points, %s, %s Hz", path, n_frames, n_points, unit, rate_hz)
     return LabelledPoints(
         labels=labels,

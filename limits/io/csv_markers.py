@@ -1,4 +1,4 @@
-"""Our marker CSV format, and :class:`MarkerData`, what every marker reader returns.
+"""Our marker CSV format: :func:`read_markers_csv` and :func:`write_markers_csv`.
 
 The format (a contract other tools rely on, keep it exact)::
 
@@ -6,10 +6,11 @@ The format (a contract other tools rely on, keep it exact)::
     1,0.000,0.000,0.000,0.000,-300.000,0.000,250.000,-300.000,0.000
     2,,,,0.000,-300.000,0.000,250.000,-300.000,0.000
 
-* the first column is ``frame`` (integer frame numbers), then one ``<name>_x, <name>_y, <name>_z``
-  triplet per marker, in that order;
+* the first column is ``frame`` (integer frame numbers, each once), then one
+  ``<name>_x, <name>_y, <name>_z`` triplet per marker, in that order;
 * fitting needs ``shoulder``, ``elbow`` and ``wrist``; ``neck``, ``IJ``, ``PX``, ``C7`` and ``T8``
-  are optional; any other name is kept too;
+  are optional; any other name is kept too. Names match whatever their case (``SHOULDER_X`` is
+  ``shoulder``), as C3D and TRC labels do; two names equal but for case are an error;
 * positions are in millimetres (``units="m"`` reads a file written in metres and converts);
 * an empty cell (or ``nan``) is a missing value.
 """
@@ -20,7 +21,6 @@ import csv
 import logging
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
@@ -29,6 +29,13 @@ import torch
 
 from armtrack.checks import as_float_tensor, check_last_dims
 from armtrack.fileio import atomic_write
+from armtrack.limits.io.common import (
+    OUR_MARKERS,
+    UNIT_TO_MM,
+    MarkerData,
+    MarkerFileError,
+    unit_scale_to_mm,
+)
 
 __all__ = [
     "OUR_MARKERS",
@@ -42,73 +49,8 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-#: Our marker names: required for fitting first, then the optional ones.
-OUR_MARKERS = ("shoulder", "elbow", "wrist", "neck", "IJ", "PX", "C7", "T8")
-
-#: Length units the readers understand, as millimetres per unit.
-UNIT_TO_MM = {"mm": 1.0, "cm": 10.0, "dm": 100.0, "m": 1000.0, "in": 25.4, "inch": 25.4}
-
-
-class MarkerFileError(ValueError):
-    """A marker file that cannot be read; the message names the file, where, and the fix."""
-
-
-@dataclass(frozen=True)
-class MarkerData:
-    """Marker trajectories read from a file, under our marker names.
-
-    Attributes:
-        markers: our name → ``(frames, 3)`` float64 positions in millimetres, NaN = missing.
-        frame_numbers: ``(frames,)`` int64 frame numbers as in the file.
-        rate_hz: the sampling rate, or ``None`` when the file does not say (CSV).
-        source: the file path.
-        labels: for each of our names, the file labels it came from (two or more: the midpoint).
-        units: always ``"mm"`` after reading.
-        source_units: the unit the file was written in.
-    """
-
-    markers: dict[str, np.ndarray]
-    frame_numbers: np.ndarray
-    rate_hz: float | None
-    source: str
-    labels: dict[str, list[str]] = field(default_factory=dict)
-    units: str = "mm"
-    source_units: str = "mm"
-
-    @property
-    def n_frames(self) -> int:
-        """The number of frames."""
-        return len(self.frame_numbers)
-
-    def summary(self) -> dict[str, object]:
-        """A JSON-friendly summary: frames, rate, units and, per marker, how many frames miss it."""
-        return {
-            "source": self.source,
-            "frames": self.n_frames,
-            "rate_hz": self.rate_hz,
-            "source_units": self.source_units,
-            "markers": {
-                k: {
-                    "labels": self.labels.get(k, [k]),
-                    "missing_frames": int((~np.isfinite(v).all(-1)).sum()),
-                }
-                for k, v in self.markers.items()
-            },
-        }
-
-
-def unit_scale_to_mm(units: str, where: str) -> float:
-    """Millimetres per ``units`` (``"mm"``, ``"cm"``, ``"m"``, ``"in"``…), or a clear error."""
-    key = str(units).strip().lower()
-    if key in ("millimeters", "millimetres"):
-        key = "mm"
-    if key in ("meters", "metres"):
-        key = "m"
-    if key not in UNIT_TO_MM:
-        raise MarkerFileError(
-            f"{where}: unknown length unit {units!r}; expected one of {', '.join(UNIT_TO_MM)}"
-        )
-    return UNIT_TO_MM[key]
+#: Our names by their case-folded spelling: a CSV header ``SHOULDER_x`` or ``ij_x`` reads as ours.
+_OURS_FOLDED = {name.casefold(): name for name in OUR_MARKERS}
 
 
 def _as_positions(v: object, name: str, n: int | None) -> np.ndarray:
@@ -220,13 +162,37 @@ def _parse_header(path: Path, header: list[str], line: int) -> list[str]:
                 f"{where}, column {col}: expected an x/y/z triplet <name>_x,<name>_y,<name>_z, "
                 f"got {','.join(trip)}; keep each marker's three columns together and in order"
             )
-        if base in names:
+        folded = [n.casefold() for n in names]
+        if base.casefold() in folded:
+            first = folded.index(base.casefold())
+            what = (
+                f"duplicate marker name {base!r} (first at column {3 * first + 2})"
+                if names[first] == base
+                else f"marker {base!r} is ambiguous: names match whatever their case, and column "
+                f"{3 * first + 2} is {names[first]!r}"
+            )
             raise MarkerFileError(
-                f"{where}, column {k + 2}: duplicate marker name {base!r} (first at column "
-                f"{3 * names.index(base) + 2}); give each marker one triplet with a unique name"
+                f"{where}, column {k + 2}: {what}; give each marker one triplet with a unique name"
             )
         names.append(base)
     return names
+
+
+def _duplicate_frames(path: Path, frames: np.ndarray, lines: list[int]) -> None:
+    """Raise naming the frame numbers that occur more than once (and their lines)."""
+    values, counts = np.unique(frames, return_counts=True)
+    dup = values[counts > 1]
+    if not dup.size:
+        return
+    shown = []
+    for f in dup[:5].tolist():
+        at = [str(lines[i]) for i in np.nonzero(frames == f)[0][:3]]
+        shown.append(f"{f} (lines {', '.join(at)})")
+    more = f" and {dup.size - 5} more" if dup.size > 5 else ""
+    raise MarkerFileError(
+        f"{path}: duplicate frame numbers {'; '.join(shown)}{more}; each frame must appear once "
+        f"(remove the repeated rows or renumber the frames)"
+    )
 
 
 def read_markers_csv(path: str | Path, *, units: Literal["mm", "m"] = "mm") -> MarkerData:
@@ -237,11 +203,13 @@ def read_markers_csv(path: str | Path, *, units: Literal["mm", "m"] = "mm") -> M
         units: the unit the file is written in: ``"mm"`` (default) or ``"m"`` (converted to mm).
 
     Returns:
-        :class:`MarkerData` with the file's names as is, positions in millimetres, ``rate_hz=None``.
+        :class:`MarkerData` with the file's names (ours in our spelling: ``Shoulder`` →
+        ``shoulder``, ``ij`` → ``IJ``; ``labels`` keeps the header's), positions in millimetres,
+        ``rate_hz=None``.
 
     Raises:
-        MarkerFileError: (a ``ValueError``) the file is empty, or its header or a cell is bad; the
-            message names the file, line and column.
+        MarkerFileError: (a ``ValueError``) the file is empty, its header or a cell is bad, or a
+            frame number repeats; the message names the file, line and column.
 
     Example:
         >>> import tempfile, pathlib
@@ -253,7 +221,9 @@ def read_markers_csv(path: str | Path, *, units: Literal["mm", "m"] = "mm") -> M
     """
     path = Path(path)
     if units not in ("mm", "m"):
-        raise ValueError(f"units: expected 'mm' or 'm', got {units!r}")
+        raise MarkerFileError(
+            f"units={units!r} (--units): a marker CSV is in 'mm' or 'm'; pass --units mm or --units m"
+        )
     scale = UNIT_TO_MM[units]
     try:
         text = path.read_text(encoding="utf-8-sig")
@@ -304,14 +274,16 @@ def read_markers_csv(path: str | Path, *, units: Literal["mm", "m"] = "mm") -> M
                     f"cell for a missing value, got {cell!r}"
                 )
             data[j, c - 1] = v
-    markers = {name: data[:, 3 * k : 3 * k + 3] * scale for k, name in enumerate(names)}
+    _duplicate_frames(path, frames, [line for line, _ in numbered[1:]])
+    ours = [_OURS_FOLDED.get(name.casefold(), name) for name in names]
+    markers = {name: data[:, 3 * k : 3 * k + 3] * scale for k, name in enumerate(ours)}
     log.debug("read %d frames of %d markers from %s", n, len(names), path)
     return MarkerData(
         markers=markers,
         frame_numbers=frames,
         rate_hz=None,
         source=str(path),
-        labels={name: [name] for name in names},
+        labels={name: [label] for name, label in zip(ours, names, strict=True)},
         units="mm",
         source_units=units,
     )

@@ -1,4 +1,4 @@
-"""Marker sets: which of a file's labels make our markers, and :func:`read_markers` for any file.
+"""Marker sets: which of a file's labels make our markers (:func:`apply_markerset`).
 
 A marker set is a YAML mapping (loaded with ``yaml.safe_load``) from our marker names
 (``shoulder``, ``elbow``, ``wrist``, ``neck``, ``IJ``, ``PX``, ``C7``, ``T8``) to file labels::
@@ -16,6 +16,7 @@ match ``RELB``: the part after the last ``:``); when no label matches exactly, a
 case-insensitive match is used. A midpoint is NaN in a frame where any of its markers is missing.
 
 Built-in sets (``limits/data/<name>.yaml``): ``isb``, ``cmu``, ``pose2sim``, ``pyomeca``.
+Reading a file of any format under a marker set is :func:`armtrack.limits.io.read_markers`.
 """
 
 from __future__ import annotations
@@ -28,13 +29,8 @@ from typing import Literal
 
 import numpy as np
 import yaml
-from armtrack.limits.io.csv_markers import (
-    OUR_MARKERS,
-    MarkerData,
-    MarkerFileError,
-    read_markers_csv,
-)
 
+from armtrack.limits.io.common import OUR_MARKERS, LabelledPoints, MarkerData, MarkerFileError
 from armtrack.resources import config_file
 
 __all__ = [
@@ -43,7 +39,6 @@ __all__ = [
     "MarkerSet",
     "apply_markerset",
     "load_markerset",
-    "read_markers",
 ]
 
 log = logging.getLogger(__name__)
@@ -51,30 +46,7 @@ log = logging.getLogger(__name__)
 #: Names of the marker sets shipped in ``limits/data``.
 BUILTIN_MARKERSETS = ("isb", "cmu", "pose2sim", "pyomeca")
 
-SUPPORTED_SUFFIXES = (".csv", ".c3d", ".trc", ".bvh")
-
 _SIDES = ("right", "left")
-
-
-@dataclass(frozen=True)
-class LabelledPoints:
-    """Raw trajectories as a file holds them, before a marker set names them.
-
-    Attributes:
-        labels: the file's labels, one per point (prefixes kept).
-        points: ``(frames, len(labels), 3)`` float64 in millimetres, NaN = missing.
-        frame_numbers: ``(frames,)`` int64.
-        rate_hz: sampling rate, or ``None`` when unknown.
-        source: the file path.
-        source_units: the unit the file was written in.
-    """
-
-    labels: list[str]
-    points: np.ndarray
-    frame_numbers: np.ndarray
-    rate_hz: float | None
-    source: str
-    source_units: str
 
 
 @dataclass(frozen=True)
@@ -275,75 +247,3 @@ def apply_markerset(raw: LabelledPoints, markerset: MarkerSet | None) -> MarkerD
         units="mm",
         source_units=raw.source_units,
     )
-
-
-def read_markers(
-    path: str | Path,
-    *,
-    markerset: str | Path | Mapping[str, object] | None = None,
-    units: str | None = None,
-    joint: str | None = None,
-    side: Literal["right", "left"] = "right",
-) -> MarkerData:
-    """Read markers from a ``.csv``, ``.c3d``, ``.trc`` or ``.bvh`` file, under our names.
-
-    Args:
-        path: the file; its suffix picks the reader.
-        markerset: how the file's labels map to our names (see the module docstring); ``None``:
-            CSV keeps its names, other formats must already use our names.
-        units: the file's length unit where the file does not say or says wrongly: CSV
-            (default ``"mm"``), BVH (default ``"m"``, see :func:`armtrack.limits.io.bvh.read_bvh_points`);
-            for C3D and TRC it overrides the unit in the header.
-        joint: BVH only: the shoulder joint (default ``RightShoulder`` / ``LeftShoulder``).
-        side: which side's section of the marker set (and BVH default joint) to use. Left arms
-            are not mirrored here: pass the same ``side`` to :func:`armtrack.limits.frames_from_markers`.
-
-    Returns:
-        :class:`MarkerData` in millimetres.
-
-    Raises:
-        MarkerFileError: unknown suffix, unreadable file, or labels the marker set needs are absent.
-    """
-    path = Path(path)
-    suffix = path.suffix.lower()
-    if suffix not in SUPPORTED_SUFFIXES:
-        raise MarkerFileError(
-            f"{path}: unsupported file type {path.suffix or '(no suffix)'!r}; supported: "
-            f"{', '.join(SUPPORTED_SUFFIXES)}"
-        )
-    if not path.is_file():
-        raise MarkerFileError(f"{path}: file not found; check the path")
-    if side not in _SIDES:
-        raise ValueError(f"side: expected 'right' or 'left', got {side!r}")
-    if joint is not None and suffix != ".bvh":
-        raise ValueError(f"joint: only used for .bvh files, got joint={joint!r} for {path.name}")
-    mset = None if markerset is None else load_markerset(markerset, side=side)
-    if suffix == ".csv":
-        if units not in (None, "mm", "m"):
-            raise ValueError(f"units: a marker CSV is in 'mm' or 'm', got {units!r}")
-        data = read_markers_csv(path, units=units or "mm")  # type: ignore[arg-type]
-        if mset is None:
-            return data
-        names = list(data.markers)
-        raw = LabelledPoints(
-            names,
-            np.stack([data.markers[k] for k in names], axis=1)
-            if names
-            else np.zeros((data.n_frames, 0, 3)),
-            data.frame_numbers,
-            None,
-            str(path),
-            data.source_units,
-        )
-        return apply_markerset(raw, mset)
-    if suffix == ".c3d":
-        from armtrack.limits.io.c3d import read_c3d_points
-
-        return apply_markerset(read_c3d_points(path, units=units), mset)
-    if suffix == ".trc":
-        from armtrack.limits.io.trc import read_trc_points
-
-        return apply_markerset(read_trc_points(path, units=units), mset)
-    from armtrack.limits.io.bvh import read_bvh_markers
-
-    return read_bvh_markers(path, markerset=mset, units=units or "m", joint=joint, side=side)

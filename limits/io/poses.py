@@ -21,10 +21,10 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
-from armtrack.limits.io.csv_markers import MarkerData, MarkerFileError
-from armtrack.limits.io.markerset import read_markers
 
 from armtrack.fileio import atomic_write
+from armtrack.limits.io.common import MarkerData, MarkerFileError
+from armtrack.limits.io.read import read_markers
 
 __all__ = ["QUATERNION_HEADER", "Poses", "read_poses", "write_rows_csv"]
 
@@ -122,6 +122,34 @@ def _read_quaternions(path: Path) -> Poses:
     return Poses("quaternions", frames, quats, reasons, None, str(path))
 
 
+def _looks_like_quaternions(head: list[str]) -> bool:
+    """A header ``frame`` then only the single letters w, x, y, z: meant as a quaternion table."""
+    rest = head[1:]
+    return head[:1] == ["frame"] and bool(rest) and set(rest) <= set(QUATERNION_HEADER[1:])
+
+
+def _quaternion_header_error(path: Path, head: list[str]) -> None:
+    got = ",".join(head)
+    want = ",".join(QUATERNION_HEADER)
+    missing = [c for c in QUATERNION_HEADER[1:] if c not in head[1:]]
+    repeated = sorted({c for c in head[1:] if head[1:].count(c) > 1})
+    if missing:
+        which = "column" if len(missing) == 1 else "columns"
+        raise MarkerFileError(
+            f"{path}, line 1: a quaternion table needs the header {want} (real part first); "
+            f"got {got}: missing {which} {', '.join(missing)}"
+        )
+    if repeated:
+        raise MarkerFileError(
+            f"{path}, line 1: a quaternion table needs the header {want} (real part first); "
+            f"got {got}: column {', '.join(repeated)} appears more than once"
+        )
+    raise MarkerFileError(
+        f"{path}, line 1: expected the quaternion header {want} (real part first), got {got}; "
+        f"reorder the columns to (w, x, y, z)"
+    )
+
+
 def read_poses(
     path: str | Path,
     *,
@@ -155,14 +183,10 @@ def read_poses(
     path = Path(path)
     if path.suffix.lower() == ".csv":
         head = _first_row(path)
-        if head is not None and head[:1] == ["frame"] and len(head) == 5:
+        if head is not None and _looks_like_quaternions(head):
             if tuple(head) == QUATERNION_HEADER:
                 return _read_quaternions(path)
-            if sorted(head[1:]) == ["w", "x", "y", "z"]:
-                raise MarkerFileError(
-                    f"{path}, line 1: expected the quaternion header frame,w,x,y,z (real part first), "
-                    f"got {','.join(head)}; reorder the columns to (w, x, y, z)"
-                )
+            _quaternion_header_error(path, head)
     data = read_markers(path, markerset=markerset, units=units, joint=joint, side=side)
     return Poses("markers", data.frame_numbers, None, [], data, str(path))
 

@@ -24,8 +24,8 @@ import math
 from pathlib import Path
 
 import numpy as np
-from armtrack.limits.io.csv_markers import MarkerFileError, unit_scale_to_mm
-from armtrack.limits.io.markerset import LabelledPoints
+
+from armtrack.limits.io.common import LabelledPoints, MarkerFileError, unit_scale_to_mm
 
 __all__ = ["read_trc_points"]
 
@@ -98,7 +98,7 @@ def read_trc_points(path: str | Path, *, units: str | None = None) -> LabelledPo
             f"pass units= (e.g. 'mm' or 'm')"
         )
     unit = units or info["units"]
-    scale = unit_scale_to_mm(unit, f"{path}, line 3 (Units)")
+    scale = unit_scale_to_mm(unit, f"{path}: --units" if units else f"{path}, line 3 (Units)")
     rate_hz: float | None = None
     for key in ("datarate", "camerarate"):
         try:

@@ -16,12 +16,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from armtrack.limits import quaternion_to_matrix
-from armtrack.limits.io import write_markers_csv
-from armtrack.limits.synth import SyntheticSubject
 from typer.testing import CliRunner
 
 from armtrack.cli import app
+from armtrack.limits import quaternion_to_matrix
+from armtrack.limits.io import write_markers_csv
+from armtrack.limits.synth import SyntheticSubject
 
 TINY = ["--set", "guided.steps=20", "--set", "guided.refine_rounds=0", "--set", "guided.grid=32"]
 FRACTIONS = ("iou", "band_accuracy", "inverted_rejection", "valid_recall", "clamp_success")
@@ -309,3 +309,80 @@ def test_demo_quick_writes_everything(tmp_path: Path) -> None:
     assert rows[0]["model"] == "model" and len(rows) == 4
     assert "| model" in (out / "limits_eval.md").read_text()
     assert "iou" in r.stdout
+
+
+# ------------------------------------------------------------------------- issue 16 regressions
+
+
+@pytest.fixture
+def threads_seen(monkeypatch: pytest.MonkeyPatch) -> list[object]:
+    """Record the thread counts the commands ask for (without changing this process's pools)."""
+    import armtrack.threads
+
+    seen: list[object] = []
+    monkeypatch.setattr(armtrack.threads, "set_threads", lambda n=None, **kw: seen.append(n) or 1)
+    return seen
+
+
+def test_fit_threads_option_and_progress(
+    work: dict[str, Path], tmp_path: Path, threads_seen: list[object]
+) -> None:
+    r = run("limits", "fit", work["trials"], "-o", tmp_path / "m.json", "--threads", 1, *TINY)
+    assert r.exit_code == 0, r.output
+    assert threads_seen == [1]
+    assert "round 0/1" in r.stderr and "primitives" in r.stderr and "loss" in r.stderr
+
+
+def test_synth_threads_option(tmp_path: Path, threads_seen: list[object]) -> None:
+    args = ("limits", "synth", "-o", tmp_path / "s", "--frames", 100, "--test-poses", 20)
+    assert run(*args, "--threads", 2).exit_code == 0 and threads_seen == [2]
+    assert run(*args).exit_code == 0 and threads_seen == [2, None]  # None: the default
+    r = run(*args, "--threads", 0)
+    assert r.exit_code == 2 and "--threads" in r.output
+
+
+def test_output_that_is_a_folder_is_refused_up_front(work: dict[str, Path], tmp_path: Path) -> None:
+    adir = tmp_path / "adir"
+    adir.mkdir()
+    msg = assert_user_error(run("limits", "check", work["model"], work["trials"], "-o", adir))
+    assert "is a folder" in msg and "give a file path" in msg and "Errno" not in msg
+    msg = assert_user_error(run("limits", "fit", work["trials"], "-o", adir, *TINY))
+    assert "is a folder" in msg and "give a file path" in msg
+    msg = assert_user_error(run("limits", "eval", work["model"], "--json", adir))
+    assert "is a folder" in msg
+    assert list(adir.iterdir()) == []
+
+
+def test_check_quaternion_table_missing_column(work: dict[str, Path], tmp_path: Path) -> None:
+    poses = tmp_path / "q.csv"
+    poses.write_text("frame,w,x,y\n1,1,0,0\n")
+    msg = assert_user_error(run("limits", "check", work["model"], poses, "-o", tmp_path / "r.csv"))
+    assert "quaternion" in msg and "missing column z" in msg and "triplet" not in msg
+
+
+def test_units_option_on_a_c3d_is_blamed(tmp_path: Path) -> None:
+    ezc3d = pytest.importorskip("ezc3d")
+    c = ezc3d.c3d()
+    c["parameters"]["POINT"]["RATE"]["value"] = [50]
+    c["parameters"]["POINT"]["LABELS"]["value"] = ("shoulder", "elbow", "wrist")
+    c["parameters"]["POINT"]["UNITS"]["value"] = ["mm"]
+    c["data"]["points"] = np.ones((4, 3, 5))
+    p = tmp_path / "t.c3d"
+    c.write(str(p))
+    msg = assert_user_error(
+        run("limits", "fit", p, "--units", "furlong", "-o", tmp_path / "m.json")
+    )
+    assert "--units" in msg and "'furlong'" in msg and "POINT:UNITS" not in msg
+    assert "mm, cm, dm, m, in" in msg
+
+
+def test_marker_csv_header_case_and_duplicate_frames(work: dict[str, Path], tmp_path: Path) -> None:
+    rows = work["trials"].read_text().splitlines()
+    upper = tmp_path / "upper.csv"
+    upper.write_text("\n".join([rows[0].upper(), *rows[1:]]) + "\n")
+    r = run("limits", "check", work["model"], upper, "-o", tmp_path / "r.csv")
+    assert r.exit_code == 0, r.output
+    dup = tmp_path / "dup.csv"
+    dup.write_text("\n".join([rows[0], rows[1], rows[1], *rows[2:]]) + "\n")
+    msg = assert_user_error(run("limits", "check", work["model"], dup, "-o", tmp_path / "d.csv"))
+    assert "duplicate frame numbers 1 (lines 2, 3)" in msg

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from armtrack.limits.io import (
     MarkerFileError,
     bvh_forward_kinematics,
@@ -128,3 +129,14 @@ def test_errors(tmp_path: Path) -> None:
     bad.write_text("hello")
     with pytest.raises(MarkerFileError, match="HIERARCHY"):
         parse_bvh(bad)
+
+
+def test_unit_warning_names_the_units_option(caplog: pytest.LogCaptureFixture) -> None:
+    with caplog.at_level(logging.WARNING, logger="armtrack.limits.io.bvh"):
+        read_markers(TINY, units="mm")
+    assert "pass --units m" in caplog.text
+
+
+def test_bad_units_list_cmu() -> None:
+    with pytest.raises(MarkerFileError, match=r"--units: unknown length unit 'furlong'.*cmu"):
+        read_markers(TINY, units="furlong")

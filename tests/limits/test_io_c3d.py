@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 
 import numpy as np
 import pytest
+
 from armtrack.limits.io import MarkerFileError, read_c3d_points, read_markers
 
 ezc3d = pytest.importorskip("ezc3d")
@@ -65,3 +67,40 @@ def test_not_a_c3d(tmp_path: Path) -> None:
     p.write_bytes(b"\x00" * 64)
     with pytest.raises(MarkerFileError, match="not a readable C3D file"):
         read_c3d_points(p)
+
+
+def test_truncated_file_warns_with_both_counts(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """A C3D cut short (an interrupted copy) is read with a warning naming both frame counts."""
+    c = ezc3d.c3d()
+    c["parameters"]["POINT"]["RATE"]["value"] = [50]
+    c["parameters"]["POINT"]["LABELS"]["value"] = ("A", "B", "C", "D")
+    c["parameters"]["POINT"]["UNITS"]["value"] = ["mm"]
+    pts = np.ones((4, 4, 200))
+    pts[:3] = np.random.default_rng(0).normal(size=(3, 4, 200))
+    c["data"]["points"] = pts
+    whole = tmp_path / "whole.c3d"
+    c.write(str(whole))
+    with caplog.at_level(logging.WARNING, logger="armtrack.limits.io.c3d"):
+        assert read_c3d_points(whole).points.shape[0] == 200
+    assert "truncated" not in caplog.text
+    cut = tmp_path / "cut.c3d"
+    data = whole.read_bytes()
+    cut.write_bytes(data[: len(data) // 2])
+    with caplog.at_level(logging.WARNING, logger="armtrack.limits.io.c3d"):
+        r = read_c3d_points(cut)
+    n = r.points.shape[0]
+    assert 0 < n < 200
+    assert f"the header says 200 frames but the file holds {n}" in caplog.text
+    assert "truncated" in caplog.text
+
+
+def test_bad_units_option_blames_the_option(tmp_path: Path) -> None:
+    p = tmp_path / "t.c3d"
+    _write(p)
+    with pytest.raises(MarkerFileError) as err:
+        read_c3d_points(p, units="furlong")
+    msg = str(err.value)
+    assert "--units" in msg and "POINT:UNITS" not in msg
+    assert "'furlong'" in msg and "mm, cm, dm, m, in" in msg

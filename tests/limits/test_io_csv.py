@@ -2,10 +2,15 @@
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
 from armtrack.limits.io import (
     MarkerData,
     MarkerFileError,
@@ -13,9 +18,6 @@ from armtrack.limits.io import (
     read_markers_csv,
     write_markers_csv,
 )
-from hypothesis import given
-from hypothesis import strategies as st
-from hypothesis.extra.numpy import arrays
 
 
 def _arm(n: int, seed: int = 0) -> dict[str, np.ndarray]:
@@ -160,3 +162,87 @@ def test_writer_accepts_torch_and_ints(tmp_path: Path) -> None:
         decimals=0,
     )
     assert p.read_text().splitlines()[1] == "0,1,1,1,1,1,1,1,1,1"
+
+
+# ------------------------------------------------------------- issue 16: case, duplicates, units
+
+
+def _write_arm_csv(path: Path, header: str, scale: float = 1.0, frames: str = "1,2,3") -> None:
+    """Three frames of a 300 mm upper arm and a 250 mm forearm, written ``scale`` × mm."""
+    rows = [
+        f"{f},{0 * scale},{0 * scale},{0 * scale},{300 * scale},{0 * scale},{0 * scale},"
+        f"{300 * scale},{250 * scale},{0 * scale}"
+        for f in frames.split(",")
+    ]
+    path.write_text(header + "\n" + "\n".join(rows) + "\n")
+
+
+def test_header_matching_ignores_case(tmp_path: Path) -> None:
+    p = tmp_path / "upper.csv"
+    _write_arm_csv(
+        p, "FRAME,SHOULDER_X,SHOULDER_Y,SHOULDER_Z,Elbow_x,Elbow_y,Elbow_z,WRIST_x,wrist_Y,wrist_z"
+    )
+    d = read_markers(p)
+    assert list(d.markers) == ["shoulder", "elbow", "wrist"]
+    assert d.labels["shoulder"] == ["SHOULDER"] and d.labels["elbow"] == ["Elbow"]
+    np.testing.assert_allclose(d.markers["elbow"][0], [300.0, 0.0, 0.0])
+
+
+def test_header_names_equal_but_for_case_are_ambiguous(tmp_path: Path) -> None:
+    p = tmp_path / "amb.csv"
+    p.write_text(
+        "frame,Shoulder_x,Shoulder_y,Shoulder_z,shoulder_x,shoulder_y,shoulder_z\n1,0,0,0,1,1,1\n"
+    )
+    with pytest.raises(MarkerFileError) as err:
+        read_markers_csv(p)
+    msg = str(err.value)
+    assert "ambiguous" in msg and "'Shoulder'" in msg and "'shoulder'" in msg and "column 5" in msg
+
+
+def test_duplicate_frame_numbers_are_refused(tmp_path: Path) -> None:
+    p = tmp_path / "dup.csv"
+    _write_arm_csv(
+        p,
+        "frame,shoulder_x,shoulder_y,shoulder_z,elbow_x,elbow_y,elbow_z,wrist_x,wrist_y,wrist_z",
+        frames="1,2,2,3,3",
+    )
+    with pytest.raises(MarkerFileError) as err:
+        read_markers_csv(p)
+    msg = str(err.value)
+    assert "duplicate frame numbers" in msg and "2 (lines 3, 4)" in msg and "3 (lines 5, 6)" in msg
+
+
+HEADER = "frame,shoulder_x,shoulder_y,shoulder_z,elbow_x,elbow_y,elbow_z,wrist_x,wrist_y,wrist_z"
+
+
+def test_metres_read_as_millimetres_warn_naming_units(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    p = tmp_path / "metres.csv"
+    _write_arm_csv(p, HEADER, scale=1e-3)
+    with caplog.at_level(logging.WARNING):
+        d = read_markers(p)
+    np.testing.assert_allclose(d.markers["elbow"][0], [0.3, 0.0, 0.0])  # read as asked, warned
+    assert "not human-sized" in caplog.text and "pass --units m" in caplog.text
+    caplog.clear()
+    with caplog.at_level(logging.WARNING):
+        read_markers(p, units="m")
+    assert "human-sized" not in caplog.text
+
+
+def test_millimetres_read_as_metres_warn(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    p = tmp_path / "mm.csv"
+    _write_arm_csv(p, HEADER)
+    with caplog.at_level(logging.WARNING):
+        read_markers(p)
+    assert "human-sized" not in caplog.text
+    with caplog.at_level(logging.WARNING):
+        read_markers(p, units="m")
+    assert "pass --units mm" in caplog.text
+
+
+def test_bad_units_name_the_option(tmp_path: Path) -> None:
+    p = tmp_path / "mm.csv"
+    _write_arm_csv(p, HEADER)
+    with pytest.raises(MarkerFileError, match=r"--units 'furlong'.*'mm' or 'm'"):
+        read_markers(p, units="furlong")

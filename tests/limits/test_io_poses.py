@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+
 from armtrack.limits.io import MarkerFileError, read_poses, write_markers_csv, write_rows_csv
 
 
@@ -80,3 +81,22 @@ def test_write_rows_csv(tmp_path: Path) -> None:
     assert not (tmp_path / "x.csv").exists()
     with pytest.raises(ValueError, match="header"):
         write_rows_csv(tmp_path / "x.csv", [], [])
+
+
+@pytest.mark.parametrize(
+    ("header", "needle"),
+    [
+        ("frame,w,x,y", "missing column z"),
+        ("frame,w,x", "missing columns y, z"),
+        ("FRAME,W,X,Y", "missing column z"),
+        ("frame,w,x,y,z,z", "column z appears more than once"),
+    ],
+)
+def test_quaternion_table_with_a_missing_column(tmp_path: Path, header: str, needle: str) -> None:
+    """Not the marker-CSV message ("x/y/z triplet"): the quaternion table's, naming the column."""
+    p = tmp_path / "q.csv"
+    p.write_text(header + "\n" + "1," * (header.count(",")) + "\n")
+    with pytest.raises(MarkerFileError) as err:
+        read_poses(p)
+    msg = str(err.value)
+    assert needle in msg and "frame,w,x,y,z" in msg and "triplet" not in msg

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from armtrack.limits import frames_from_markers
 from armtrack.limits.io import MarkerData, MarkerFileError, read_markers
 
@@ -99,6 +100,7 @@ def test_pyomeca_trc_header_mismatch_is_logged(
 def test_cmu_shoulders_on_their_sides(realdata: Path) -> None:
     """In the ISB thorax frame (Z right) the right acromion is at +Z and the left at −Z."""
     import torch
+
     from armtrack.limits import thorax_frame
 
     for side, sign in (("right", 1.0), ("left", -1.0)):

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from armtrack.limits.io import MarkerFileError, read_markers, read_trc_points
 
 TINY = Path(__file__).resolve().parents[1] / "data" / "io" / "tiny.trc"
@@ -75,3 +76,10 @@ def test_errors(tmp_path: Path, edit, needles: list[str]) -> None:
     assert str(p) in msg
     for needle in needles:
         assert needle in msg, f"{needle!r} not in {msg!r}"
+
+
+def test_bad_units_option_blames_the_option() -> None:
+    with pytest.raises(MarkerFileError) as err:
+        read_trc_points(TINY, units="furlong")
+    msg = str(err.value)
+    assert "--units" in msg and "line 3" not in msg and "mm, cm, dm, m, in" in msg
