@@ -7,11 +7,12 @@ import math
 import numpy as np
 import pytest
 import torch
-from armtrack.limits.frames import REST_ROTATION
-from armtrack.tracker.fitting.body import PART_IDS, ArmBody, body_primitives, load_body
-from armtrack.tracker.fitting.kinematics import forward_kinematics_matrix
 
 from armtrack.config import ConfigError
+from armtrack.limits.frames import REST_ROTATION
+from armtrack.tracker.fitting.body import PART_IDS, ArmBody, load_body
+from armtrack.tracker.fitting.kinematics import forward_kinematics_matrix
+from armtrack.tracker.fitting.primitives import body_primitives
 
 from .conftest import random_rigid
 

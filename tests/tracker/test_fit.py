@@ -14,15 +14,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from armtrack.limits.rotations import axis_angle_to_quaternion, quaternion_multiply
-from armtrack.limits.synth import compose_swing_twist
+
+from armtrack.config import ConfigError, load_config
+from armtrack.limits.rotations import (
+    axis_angle_to_quaternion,
+    compose_swing_twist,
+    quaternion_multiply,
+)
 from armtrack.tracker.fitting.arm_fit import (
     ArmObjective,
     FitConfig,
     ShoulderPrior,
-    _piecewise_step,
-    _retract,
-    _secant_update,
     fit_arm,
     search_initial_pose,
     select_arm_points,
@@ -30,9 +32,9 @@ from armtrack.tracker.fitting.arm_fit import (
 )
 from armtrack.tracker.fitting.body import ArmBody
 from armtrack.tracker.fitting.kinematics import forward_kinematics
+from armtrack.tracker.fitting.objective import retract
+from armtrack.tracker.fitting.prior import piecewise_step, secant_update
 from armtrack.tracker.fitting.sequence import synthetic_arm_cloud, twist_deg
-
-from armtrack.config import ConfigError, load_config
 
 REPO = Path(__file__).resolve().parents[2]
 #: The inverted-arm scene's torso pose (truth.json, every frame).
@@ -187,7 +189,7 @@ def test_linearise_splits_off_the_shoulder_prior(model, body: ArmBody) -> None: 
     for j in range(3):
         d = torch.zeros(2, 3, dtype=torch.float64)
         d[:, j] = h
-        cd = (prior.signed_residual(_retract(q, d)) - prior.signed_residual(_retract(q, -d))) * (
+        cd = (prior.signed_residual(retract(q, d)) - prior.signed_residual(retract(q, -d))) * (
             w / (2 * h)
         )
         assert torch.allclose(J[:, j], cd, rtol=1e-3, atol=1e-5), (j, J[:, j], cd)
@@ -196,8 +198,8 @@ def test_linearise_splits_off_the_shoulder_prior(model, body: ArmBody) -> None: 
     assert torch.equal(g, lin.grad) and torch.equal(H, lin.hessian)
 
 
-def test_piecewise_step_minimises_the_piecewise_model() -> None:
-    """``_piecewise_step`` is the stationary point of ½ΔᵀAΔ + gᵀΔ + relu(u0 + J·Δ)², on both
+def testpiecewise_step_minimises_the_piecewise_model() -> None:
+    """``piecewise_step`` is the stationary point of ½ΔᵀAΔ + gᵀΔ + relu(u0 + J·Δ)², on both
     branches (the prior inactive at the step, and active)."""
     gen = torch.Generator().manual_seed(0)
     B = 64
@@ -206,7 +208,7 @@ def test_piecewise_step_minimises_the_piecewise_model() -> None:
     g = torch.randn(B, 4, generator=gen, dtype=torch.float64)
     J = torch.randn(B, 4, generator=gen, dtype=torch.float64)
     u0 = torch.randn(B, generator=gen, dtype=torch.float64)
-    step = _piecewise_step(A, g, J, u0)
+    step = piecewise_step(A, g, J, u0)
     y = u0 + (J * step).sum(-1)
     stationarity = (A @ step[..., None])[..., 0] + g + 2.0 * torch.relu(y)[:, None] * J
     assert float(stationarity.abs().max()) < 1e-9, float(stationarity.abs().max())
@@ -218,7 +220,7 @@ def test_piecewise_step_minimises_the_piecewise_model() -> None:
     assert torch.allclose(step[~active], free[~active], rtol=1e-12, atol=1e-12)
 
 
-def test_secant_update_makes_the_prior_model_exact_along_a_rejected_step() -> None:
+def testsecant_update_makes_the_prior_model_exact_along_a_rejected_step() -> None:
     """After a trial that left the valid set farther than ``u0 + J·Δ`` promised, the updated
     Jacobian reproduces the trial's residual along that step; other rows are left alone."""
     gen = torch.Generator().manual_seed(3)
@@ -235,7 +237,7 @@ def test_secant_update_makes_the_prior_model_exact_along_a_rejected_step() -> No
     )
     u_try[1::8] = (0.5 * pred[1::8]).clamp_min(1e-3)  # some no farther out than predicted...
     rows = torch.arange(B) % 3 != 0  # ...and some not rejected
-    J2 = _secant_update(J, u0, step, u_try**2, rows)
+    J2 = secant_update(J, u0, step, u_try**2, rows)
     upd = rows & (u_try > 0) & (u_try > pred)
     assert 10 < int(upd.sum()) < B - 10
     assert torch.allclose((u0 + (J2 * step).sum(-1))[upd], u_try[upd], rtol=0, atol=1e-12)
@@ -334,6 +336,93 @@ def test_config_unknown_key_and_shipped_configs() -> None:
         if path.name.endswith("_scene.yaml"):
             continue
         load_config(TrackConfig, path)
+
+
+@pytest.mark.parametrize(
+    ("spelling", "shoulder", "elbow"),
+    [
+        ("both", True, True),
+        ("shoulder", True, False),
+        ("elbow", False, True),
+        ("none", False, False),
+    ],
+)
+def test_prior_switch_is_typed_and_keeps_its_spelling(
+    spelling: str, shoulder: bool, elbow: bool
+) -> None:
+    """``fit.prior`` loads from its YAML spelling into a :class:`Prior` with typed switches, and
+    saves (and prints) as the same word, so saved configs and experiment grids stay as they are."""
+    from armtrack.config import config_to_dict
+    from armtrack.tracker.fitting.fit_config import PRIOR_MODES, Prior
+
+    cfg = load_config(FitConfig, {}, [f"prior={spelling}"])
+    assert cfg.prior is Prior(spelling) and cfg.prior == spelling
+    assert (cfg.prior.uses_shoulder, cfg.prior.uses_elbow) == (shoulder, elbow)
+    saved = config_to_dict(cfg)["prior"]
+    assert saved == spelling and type(saved) is str and f"{cfg.prior}" == spelling
+    assert load_config(FitConfig, config_to_dict(cfg)) == cfg
+    assert spelling in PRIOR_MODES
+    with pytest.raises(ConfigError, match="prior: Input should be 'none', 'elbow'"):
+        load_config(FitConfig, {"prior": "shoulders"})
+
+
+def test_fitting_modules_import_no_cycle() -> None:
+    """The modules of ``tracker/fitting`` import each other in one direction only (imports under
+    ``TYPE_CHECKING`` and inside functions count too)."""
+    import ast
+
+    folder = REPO / "tracker" / "fitting"
+    prefix = "armtrack.tracker.fitting."
+    graph: dict[str, set[str]] = {}
+    for path in folder.glob("*.py"):
+        deps = set()
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.ImportFrom) and (node.module or "").startswith(prefix):
+                deps.add(node.module.removeprefix(prefix))  # type: ignore[union-attr]
+            elif isinstance(node, ast.Import):
+                deps |= {
+                    a.name.removeprefix(prefix) for a in node.names if a.name.startswith(prefix)
+                }
+        graph[path.stem] = deps
+
+    def reaches(start: str, goal: str, seen: set[str]) -> bool:
+        for nxt in graph.get(start, ()):
+            if nxt == goal or (nxt not in seen and reaches(nxt, goal, seen | {nxt})):
+                return True
+        return False
+
+    cycles = sorted(m for m in graph if reaches(m, m, {m}))
+    assert not cycles, f"import cycles through {cycles}"
+
+
+def test_view3d_gives_each_trajectory_its_own_colour() -> None:
+    """``view3d.png``: fitted and true elbow and wrist each have a colour and a legend entry."""
+    from types import SimpleNamespace
+
+    from matplotlib.colors import to_hex
+
+    from armtrack.plotting import pyplot
+    from armtrack.tracker.fitting.figures import VIEW3D_COLOURS, view3d_figure
+
+    t = np.linspace(0.0, 1.0, 5)[:, None]
+    elbow, wrist = t * [100.0, 0.0, 0.0], t * [0.0, 200.0, 0.0] + [0.0, 0.0, -300.0]
+    poses = [
+        SimpleNamespace(shoulder_mm=np.zeros(3), elbow_mm=e, wrist_mm=w)
+        for e, w in zip(elbow, wrist, strict=True)
+    ]
+    fig = view3d_figure(poses, SimpleNamespace(elbow_mm=elbow, wrist_mm=wrist), "both")
+    try:
+        ax = fig.axes[0]
+        by_label = {ln.get_label(): to_hex(ln.get_color()) for ln in ax.get_lines()}
+        labels = ("fit elbow", "fit wrist", "true elbow", "true wrist")
+        colours = [by_label[k] for k in labels]
+        assert len(set(colours)) == 4, dict(zip(labels, colours, strict=True))
+        assert colours == [to_hex(VIEW3D_COLOURS[k]) for k in labels]
+        legend = ax.get_legend()
+        assert legend is not None
+        assert sorted(x.get_text() for x in legend.get_texts()) == sorted(labels)
+    finally:
+        pyplot().close(fig)
 
 
 def test_certified_skips_leave_the_fit_unchanged(

@@ -6,6 +6,9 @@ import math
 
 import pytest
 import torch
+from hypothesis import given
+from hypothesis import strategies as st
+
 from armtrack.limits.frames import REST_ROTATION, frames_from_markers
 from armtrack.limits.rotations import (
     geodesic_angle,
@@ -23,8 +26,6 @@ from armtrack.tracker.fitting.kinematics import (
     forward_kinematics_matrix,
     joint_offsets_mm,
 )
-from hypothesis import given
-from hypothesis import strategies as st
 
 from .conftest import random_rigid
 

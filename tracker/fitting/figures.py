@@ -12,7 +12,6 @@ World points are projected by :meth:`armtrack.tracker.sensing.cameras.Camera.pro
 
 from __future__ import annotations
 
-import io
 import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -20,30 +19,27 @@ from typing import Any
 
 import numpy as np
 
-from armtrack.fileio import atomic_write
+from armtrack.plotting import pyplot, save_png
 
-__all__ = ["arm_outline_world", "comparison_figure", "flexion_side_world", "write_track_figures"]
+__all__ = [
+    "VIEW3D_COLOURS",
+    "arm_outline_world",
+    "comparison_figure",
+    "flexion_side_world",
+    "view3d_figure",
+    "write_track_figures",
+]
 
 _FIT_COLOUR = "#e8a33d"
 _TRUE_COLOUR = "#33c3f0"
 _NOLIM_COLOUR = "#e0413a"
-
-
-def _plt():  # type: ignore[no-untyped-def]
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def _save(fig: Any, path: Path) -> None:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=90, bbox_inches="tight")
-    _plt().close(fig)
-    with atomic_write(path, "wb") as f:
-        f.write(buf.getvalue())
+#: Trajectory colours of :func:`view3d_figure`, one per legend entry.
+VIEW3D_COLOURS = {
+    "fit elbow": _FIT_COLOUR,
+    "fit wrist": "#b5338a",
+    "true elbow": _TRUE_COLOUR,
+    "true wrist": "#2a52be",
+}
 
 
 def arm_outline_world(
@@ -199,7 +195,7 @@ def write_track_figures(
     The arrows from the elbow show the side it bends towards (:func:`flexion_side_world`): the
     half-turned solution's arrow points the other way although its capsules cover the same pixels.
     """
-    plt = _plt()
+    plt = pyplot()
     written: list[Path] = []
     by_frame = {p.frame: p for p in poses}
     for f in _overlay_frames(poses, cfg.overlay_frames):
@@ -224,25 +220,55 @@ def write_track_figures(
             fontsize=9,
         )
         path = out / f"overlay_{f:06d}.png"
-        _save(fig, path)
+        save_png(fig, path)
         written.append(path)
 
+    fig = view3d_figure(poses, truth, cfg.fit.prior)
+    path = out / "view3d.png"
+    save_png(fig, path)
+    written.append(path)
+
+    if metrics is not None and "per_frame" in metrics:
+        written.append(_errors_figure(out / "errors.png", [(cfg.fit.prior, metrics, _FIT_COLOUR)]))
+    return written
+
+
+def view3d_figure(poses: Sequence[Any], truth: Any, prior: str) -> Any:
+    """The 3-D view of a run (``view3d.png``): fitted and true elbow and wrist trajectories.
+
+    Each trajectory has its own colour (:data:`VIEW3D_COLOURS`; fitted solid, true dashed) and a
+    legend entry; a few fitted arm poses (shoulder, elbow, wrist) are drawn in grey.
+
+    Args:
+        poses: the run's frame poses (``shoulder_mm``, ``elbow_mm``, ``wrist_mm``, world mm).
+        truth: the scene truth (``elbow_mm``, ``wrist_mm`` arrays ``(F, 3)``), or ``None``.
+        prior: ``fit.prior`` of the run, for the title.
+
+    Returns:
+        The matplotlib figure (the caller saves and closes it).
+    """
+    plt = pyplot()
     fig = plt.figure(figsize=(6, 5))
     ax = fig.add_subplot(projection="3d")
-    for key, style in (("elbow_mm", "-"), ("wrist_mm", "-")):
+    for key in ("elbow_mm", "wrist_mm"):
+        joint = key[:-3]
         est = np.array([getattr(p, key) for p in poses], dtype=np.float64)
         ax.plot(
             est[:, 0],
             est[:, 1],
             est[:, 2],
-            style,
-            color=_FIT_COLOUR,
+            "-",
+            color=VIEW3D_COLOURS[f"fit {joint}"],
             lw=1.5,
-            label=f"fit {key[:-3]}",
+            label=f"fit {joint}",
         )
         if truth is not None:
             ax.plot(
-                *getattr(truth, key).T, "--", color=_TRUE_COLOUR, lw=1.0, label=f"true {key[:-3]}"
+                *getattr(truth, key).T,
+                "--",
+                color=VIEW3D_COLOURS[f"true {joint}"],
+                lw=1.0,
+                label=f"true {joint}",
             )
     for p in poses[:: max(len(poses) // 6, 1)]:
         j = np.array([p.shoulder_mm, p.elbow_mm, p.wrist_mm])
@@ -251,18 +277,12 @@ def write_track_figures(
     ax.set_ylabel("y (mm)")
     ax.set_zlabel("z (mm)")
     ax.legend(fontsize=7)
-    ax.set_title(f"trajectories (prior {cfg.fit.prior})", fontsize=9)
-    path = out / "view3d.png"
-    _save(fig, path)
-    written.append(path)
-
-    if metrics is not None and "per_frame" in metrics:
-        written.append(_errors_figure(out / "errors.png", [(cfg.fit.prior, metrics, _FIT_COLOUR)]))
-    return written
+    ax.set_title(f"trajectories (prior {prior})", fontsize=9)
+    return fig
 
 
 def _errors_figure(path: Path, runs: Sequence[tuple[str, Mapping[str, Any], str]]) -> Path:
-    plt = _plt()
+    plt = pyplot()
     fig, axes = plt.subplots(3, 1, figsize=(7, 6.5), sharex=True)
     for name, m, colour in runs:
         pf = m["per_frame"]
@@ -281,7 +301,7 @@ def _errors_figure(path: Path, runs: Sequence[tuple[str, Mapping[str, Any], str]
     for ax in axes:
         ax.legend(fontsize=7)
         ax.grid(alpha=0.3)
-    _save(fig, path)
+    save_png(fig, path)
     return path
 
 
@@ -320,7 +340,7 @@ def comparison_figure(
     side it bends towards: on the half-turned solution it points away from the true one although
     the capsules cover the same pixels. ``camera`` defaults to the view where the arm looks longest.
     """
-    plt = _plt()
+    plt = pyplot()
     cam = rig[camera] if camera else _widest_view(rig, with_limits)
     a = {p.frame: p for p in with_limits}
     b = {p.frame: p for p in without_limits}
@@ -345,5 +365,5 @@ def comparison_figure(
             _zoom(ax, cam, np.concatenate(drawn))
             ax.axis("off")
     axes[0][0].legend(loc="lower left", fontsize=6)
-    _save(fig, path)
+    save_png(fig, path)
     return path

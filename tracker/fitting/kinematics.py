@@ -34,10 +34,10 @@ import dataclasses
 from dataclasses import dataclass
 
 import torch
-from armtrack.limits.rotations import quaternion_to_matrix
-from armtrack.tracker.fitting.body import ArmBody
 
 from armtrack.checks import as_float_tensor, check_last_dims
+from armtrack.limits.rotations import quaternion_to_matrix
+from armtrack.tracker.fitting.body import ArmBody
 
 __all__ = [
     "JOINTS",

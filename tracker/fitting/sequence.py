@@ -7,13 +7,11 @@ from the previous result (after the optional clamp into the valid set, see
 ``min_points`` arm points gets status ``no_data`` and carries the previous pose over; after a
 ``diverged`` frame the next one is initialised again by search. Nothing raises mid-sequence.
 
-:func:`track_scene` does the same for a rendered scene folder (:mod:`armtrack.tracker.synthetic.scene_dir`): the
-clouds come from :func:`armtrack.tracker.sensing.pointcloud.frame_point_cloud` (cached as ``OUT/clouds/*.ply``) or
-from a folder written by ``armtrack stereo``; it writes ``OUT/poses.json``, ``OUT/metrics.json``
-(when the scene has truth), the resolved ``OUT/track_config.yaml`` and the figures.
+:func:`armtrack.tracker.stages.track_scene` does the same for a rendered scene folder and writes
+the run's files.
 
 Metrics (:func:`sequence_metrics`): the **twist error** is ``|τ(est) − τ(true)|`` wrapped to
-``[0°, 180°]``, with ``τ`` the twist of :func:`armtrack.limits.synth.decompose_swing_twist`; a frame is
+``[0°, 180°]``, with ``τ`` the twist of :func:`armtrack.limits.rotations.decompose_swing_twist`; a frame is
 **inverted** when its twist error exceeds 90° or its estimated elbow flexion is negative (the
 half-turned solution of the module docstring of :mod:`armtrack.tracker.fitting.arm_fit`). Joint errors are Euclidean
 distances in mm in the world.
@@ -30,11 +28,14 @@ import math
 import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
+from pydantic import Field
+from pydantic.dataclasses import dataclass as pydantic_dataclass
+
+from armtrack.config import STRICT
 from armtrack.tracker.fitting.arm_fit import (
     ArmObjective,
     FitConfig,
@@ -45,23 +46,15 @@ from armtrack.tracker.fitting.arm_fit import (
 from armtrack.tracker.fitting.body import ArmBody
 from armtrack.tracker.fitting.kinematics import forward_kinematics
 from armtrack.tracker.sensing.stereo import StereoConfig
-from pydantic import Field
-from pydantic.dataclasses import dataclass as pydantic_dataclass
-
-from armtrack.config import STRICT, config_to_dict, save_config
-from armtrack.fileio import write_json
 
 __all__ = [
     "POSES_FORMAT",
     "FramePose",
     "SequenceTracker",
     "TrackConfig",
-    "TrackRun",
-    "compare_with_without_limits",
     "sequence_metrics",
     "synthetic_arm_cloud",
     "track_clouds",
-    "track_scene",
     "twist_deg",
 ]
 
@@ -150,7 +143,7 @@ class FramePose:
 
 def twist_deg(q: np.ndarray | torch.Tensor) -> np.ndarray:
     """Twist angles in degrees ``(...)`` of shoulder quaternions ``(..., 4)`` (w, x, y, z)."""
-    from armtrack.limits.synth import decompose_swing_twist
+    from armtrack.limits.rotations import decompose_swing_twist
 
     return decompose_swing_twist(torch.as_tensor(np.asarray(q, dtype=np.float64)))[2].numpy()
 
@@ -196,13 +189,13 @@ class SequenceTracker:
             raise ValueError(
                 "init='truth' needs the first frame's true pose (truth_init); use 'search'"
             )
-        if cfg.prior in ("shoulder", "both") and limits is None:
-            raise ValueError(f"prior={cfg.prior!r} needs a joint-limit model (limits=...)")
+        if cfg.prior.uses_shoulder and limits is None:
+            raise ValueError(f"prior='{cfg.prior}' needs a joint-limit model (limits=...)")
         self.body, self.cfg, self.limits = body, cfg, limits
         self.viewpoints_mm = viewpoints_mm
         self.truth_init = truth_init
-        self.clamp_shoulder = cfg.clamp and cfg.clamp_shoulder and cfg.prior in ("shoulder", "both")
-        self.clamp_elbow = cfg.clamp and cfg.prior in ("elbow", "both")
+        self.clamp_shoulder = cfg.clamp and cfg.clamp_shoulder and cfg.prior.uses_shoulder
+        self.clamp_elbow = cfg.clamp and cfg.prior.uses_elbow
         self._elbow_range = (math.radians(cfg.elbow_min_deg), math.radians(cfg.elbow_max_deg))
         self.q: torch.Tensor | None = None
         """The last shoulder quaternion ``(4,)`` (``None`` before the first fitted frame)."""
@@ -322,8 +315,7 @@ def _fit_warm(obj: ArmObjective, q: torch.Tensor, b: torch.Tensor, cfg: FitConfi
     equally good answers — a pose and its half-turned twin — the tracker stays on its branch.
     With the shoulder prior on, a twisted start outside the learned range is turned back to the
     first of ``cfg.straight_twist_fractions`` of its twist that lies inside, or dropped: an
-    impossible start only spends iterations crawling back to the boundary (on the inverted arm
-    such starts took up to 10 iterations to end where the warm start did).
+    impossible start only spends iterations crawling back to the boundary.
     """
     from armtrack.limits.rotations import axis_angle_to_quaternion, quaternion_multiply
 
@@ -552,300 +544,3 @@ def synthetic_arm_cloud(
         c = pose.elbow_mm.numpy()
         P = np.concatenate([P, c + rng.uniform(-400, 400, size=(n_out, 3))])
     return P
-
-
-@dataclass(frozen=True)
-class TrackRun:
-    """The outputs of :func:`track_scene`.
-
-    Attributes:
-        poses: one :class:`FramePose` per tracked frame.
-        metrics: :func:`sequence_metrics` (``None`` without truth).
-        out_dir: where the files went.
-        stereo_time_s: seconds spent computing clouds (0 when all came from files).
-    """
-
-    poses: list[FramePose]
-    metrics: dict[str, Any] | None
-    out_dir: Path
-    stereo_time_s: float
-
-
-def track_scene(
-    scene_dir: str | Path,
-    out_dir: str | Path,
-    cfg: TrackConfig,
-    limits: object | None = None,
-    *,
-    frames: Sequence[int] | None = None,
-    clouds_dir: str | Path | None = None,
-    limits_path: str | None = None,
-    on_frame: Callable[[FramePose], None] | None = None,
-) -> TrackRun:
-    """Track a rendered scene folder and write its outputs (see the module docstring).
-
-    Args:
-        scene_dir: the scene folder (``calibration.yaml``, ``images/``, optional ``truth.json``
-            and ``scene.yaml``).
-        out_dir: output folder (created).
-        cfg: the run's configuration (saved as ``OUT/track_config.yaml``).
-        limits: the joint-limit model, or ``None`` (then ``cfg.fit.prior`` must be ``none`` or
-            ``elbow``).
-        frames: frames to track (default: every frame with images).
-        clouds_dir: a folder of ``<frame:06d>.ply`` clouds (``armtrack stereo``) to use instead of
-            computing them.
-        limits_path: recorded in ``poses.json`` (provenance).
-        on_frame: progress callback.
-
-    Raises:
-        tracker.scene_dir.SceneDirError: unreadable calibration, missing images or clouds.
-    """
-    from armtrack.tracker.sensing.pointcloud import (
-        FusedCloud,
-        frame_point_cloud,
-        read_ply,
-        write_ply,
-    )
-    from armtrack.tracker.synthetic.scene import load_scene
-    from armtrack.tracker.synthetic.scene_dir import SceneDir, SceneDirError
-
-    sd = SceneDir(scene_dir)
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    rig = sd.rig()
-    truth = sd.read_truth() if sd.truth_json.is_file() else None
-    body, T_default = _scene_body_and_torso(sd, truth, load_scene)
-    todo = _frames_to_track(sd, rig, frames)
-    viewpoints = np.stack([c.center_mm for c in rig.cameras])
-    stereo_time = 0.0
-    cache = out / "clouds"
-    cams = sorted({c for pair in rig.pairs for c in pair}) or list(rig.names)
-
-    def clouds() -> Iterable[tuple[int, np.ndarray]]:
-        nonlocal stereo_time
-        for f in todo:
-            src = None
-            if clouds_dir is not None:
-                src = Path(clouds_dir) / f"{f:06d}.ply"
-                if not src.is_file():
-                    raise SceneDirError(f"{src}: cloud not found; run armtrack stereo first")
-            elif cfg.cache_clouds and (cache / f"{f:06d}.ply").is_file():
-                src = cache / f"{f:06d}.ply"
-            if src is not None:
-                pts = read_ply(str(src))[0]
-            else:
-                t0 = time.perf_counter()
-                cloud: FusedCloud = frame_point_cloud(sd.read_images(f, cams), rig, cfg.stereo)
-                stereo_time += time.perf_counter() - t0
-                if cfg.cache_clouds:
-                    write_ply(cloud, str(cache / f"{f:06d}.ply"))
-                pts = cloud.points
-            yield f, pts
-
-    def T_of(frame: int) -> np.ndarray:
-        if truth is not None:
-            try:
-                return truth.T_world_thorax[truth.index(frame)]
-            except KeyError:
-                pass
-        return T_default
-
-    truth_init = None
-    if truth is not None:
-        try:
-            i0 = truth.index(todo[0])
-            truth_init = (truth.shoulder_q[i0], float(truth.elbow_flexion_deg[i0]))
-        except KeyError:
-            truth_init = None
-    fit_cfg = cfg.fit
-    poses = track_clouds(
-        clouds(),
-        body,
-        T_of,
-        fit_cfg,
-        limits,
-        viewpoints_mm=viewpoints,
-        truth_init=truth_init,
-        on_frame=on_frame,
-    )
-    metrics = None
-    if truth is not None:
-        metrics = sequence_metrics(
-            poses,
-            truth,
-            inverted_twist_deg=cfg.inverted_twist_deg,
-            min_flexion_for_twist_deg=cfg.min_flexion_for_twist_deg,
-        )
-        metrics["prior"] = fit_cfg.prior
-        metrics["init"] = poses[0].init if poses else None
-        metrics["stereo_time_s"] = stereo_time
-    save_config(cfg, out / "track_config.yaml")
-    doc = {
-        "format": POSES_FORMAT,
-        "version": 1,
-        "units": {"length": "mm", "angle": "deg", "time": "s"},
-        "conventions": {
-            "quaternion": "(w, x, y, z), real part first; shoulder rotation in the ISB thorax frame",
-            "elbow_flexion_deg": "forearm along R (cos b, 0, -sin b); negative: bent backwards",
-            "positions": "world frame of tracker.cameras, mm",
-        },
-        "scene": str(sd.root),
-        "limits_model": limits_path,
-        "prior": fit_cfg.prior,
-        "config": config_to_dict(cfg),
-        "frames": [p.to_dict() for p in poses],
-    }
-    write_json(out / "poses.json", doc)
-    if metrics is not None:
-        write_json(out / "metrics.json", metrics)
-    if cfg.figures:
-        from armtrack.tracker.fitting.figures import write_track_figures
-
-        write_track_figures(out, sd, rig, body, poses, truth, metrics, cfg, T_default)
-    return TrackRun(poses=poses, metrics=metrics, out_dir=out, stereo_time_s=stereo_time)
-
-
-def _scene_body_and_torso(
-    sd: Any, truth: Any, load_scene: Callable[..., Any]
-) -> tuple[ArmBody, np.ndarray]:
-    """The body from ``scene.yaml`` (default body when absent) and a fallback torso pose."""
-    body = ArmBody()
-    T = np.eye(4)
-    if sd.scene_yaml.is_file():
-        try:
-            scene = load_scene(sd.scene_yaml)
-            body = scene.body
-            T = np.asarray(scene.T_world_thorax, dtype=np.float64)
-        except Exception as err:  # a scene file we cannot resolve: keep the defaults, say so
-            log.warning("%s: using the default body (%s)", sd.scene_yaml, err)
-    if truth is not None and len(truth.frames):
-        T = truth.T_world_thorax[0]
-    return body, T
-
-
-def compare_with_without_limits(
-    scene_dir: str | Path,
-    out_dir: str | Path,
-    limits: object,
-    cfg: TrackConfig | None = None,
-    *,
-    frames: Sequence[int] | None = None,
-    figure_frames: Sequence[int] = (),
-    limits_path: str | None = None,
-    on_frame: Callable[[FramePose], None] | None = None,
-) -> dict[str, Any]:
-    """Track one scene twice — priors on (``cfg.fit.prior``, default both) and off — and compare.
-
-    The two runs share the clouds and differ only in ``fit.prior``. With ``cache_clouds`` (the
-    default) the clouds are computed first, in a stereo pass of their own, into ``OUT/clouds``
-    (:func:`armtrack.tracker.sensing.pointcloud.write_scene_clouds`), and both runs read them: neither run's fit
-    times then hold stereo work (interleaved with OpenCV's threads, a fit ran ~20% slower).
-    Without it each run computes its own clouds. Writes ``OUT/with_limits/`` and
-    ``OUT/without_limits/`` (each a :func:`track_scene` output folder with its resolved
-    config), ``OUT/metrics.json`` = ``{"with_limits": …, "without_limits": …}`` (when the scene
-    has truth), ``OUT/comparison.png`` (both fits over one camera's images of
-    ``figure_frames``, the seed paper's Figure 4) and ``OUT/errors.png`` (both runs' errors
-    against frame).
-
-    Returns:
-        ``{"with_limits": TrackRun, "without_limits": TrackRun, "metrics": dict | None,
-        "figures": [paths]}``.
-    """
-    from armtrack.tracker.fitting.figures import _errors_figure, comparison_figure
-    from armtrack.tracker.synthetic.scene import load_scene
-    from armtrack.tracker.synthetic.scene_dir import SceneDir
-
-    cfg = TrackConfig() if cfg is None else cfg
-    out = Path(out_dir)
-    on = cfg if cfg.fit.prior != "none" else _with_prior(cfg, "both")
-    off = _with_prior(cfg, "none")
-    clouds_dir = None
-    if on.cache_clouds:
-        from armtrack.tracker.sensing.pointcloud import write_scene_clouds
-
-        clouds_dir = out / "clouds"
-        sd = SceneDir(scene_dir)
-        todo = _frames_to_track(sd, sd.rig(), frames)
-        write_scene_clouds(scene_dir, clouds_dir, on.stereo, todo)
-    run_on = track_scene(
-        scene_dir,
-        out / "with_limits",
-        on,
-        limits,
-        frames=frames,
-        clouds_dir=clouds_dir,
-        limits_path=limits_path,
-        on_frame=on_frame,
-    )
-    run_off = track_scene(
-        scene_dir,
-        out / "without_limits",
-        off,
-        limits,
-        frames=frames,
-        clouds_dir=clouds_dir,
-        limits_path=limits_path,
-        on_frame=on_frame,
-    )
-    metrics = None
-    if run_on.metrics is not None and run_off.metrics is not None:
-        metrics = {"with_limits": run_on.metrics, "without_limits": run_off.metrics}
-        write_json(out / "metrics.json", metrics)
-    figures: list[Path] = []
-    if cfg.figures:
-        sd = SceneDir(scene_dir)
-        truth = sd.read_truth() if sd.truth_json.is_file() else None
-        body, T_default = _scene_body_and_torso(sd, truth, load_scene)
-        chosen = list(figure_frames)
-        if not chosen:
-            fr = [p.frame for p in run_on.poses]
-            chosen = sorted({fr[0], fr[len(fr) // 3], fr[(2 * len(fr)) // 3], fr[-1]})
-        figures.append(
-            comparison_figure(
-                out / "comparison.png",
-                sd,
-                sd.rig(),
-                body,
-                run_on.poses,
-                run_off.poses,
-                truth,
-                chosen,
-                T_default=T_default,
-            )
-        )
-        if metrics is not None:
-            figures.append(
-                _errors_figure(
-                    out / "errors.png",
-                    [
-                        ("with limits", metrics["with_limits"], "#e8a33d"),
-                        ("without limits", metrics["without_limits"], "#e0413a"),
-                    ],
-                )
-            )
-    return {
-        "with_limits": run_on,
-        "without_limits": run_off,
-        "metrics": metrics,
-        "figures": figures,
-    }
-
-
-def _frames_to_track(sd: Any, rig: Any, frames: Sequence[int] | None) -> list[int]:
-    """The frames of scene folder ``sd`` (rig ``rig``) that :func:`track_scene` tracks: those
-    asked for that have images (all if None); none is an error."""
-    from armtrack.tracker.synthetic.scene_dir import SceneDirError
-
-    available = sd.frames(rig.names[0])
-    todo = list(available if frames is None else [f for f in frames if f in set(available)])
-    if not todo:
-        raise SceneDirError(f"{sd.root}: no frames to track (images under images/{rig.names[0]}/)")
-    return todo
-
-
-def _with_prior(cfg: TrackConfig, prior: str) -> TrackConfig:
-    from armtrack.config import load_config
-
-    d = config_to_dict(cfg)
-    d["fit"]["prior"] = prior
-    return load_config(TrackConfig, d)

@@ -5,22 +5,28 @@ The arm's surface is the union of the upper-arm and forearm capsules (segments s
 and elbow → wrist, radii from :class:`armtrack.tracker.fitting.body.ArmBody`) and the hand (a capsule or an
 ellipsoid); the torso's is its ellipsoid, the shoulder girdle and the neck and head. Distances
 are signed (negative inside), in millimetres, batched over leading dimensions of the pose.
-:mod:`armtrack.tracker.fitting.arm_fit` builds the objective on them.
+:mod:`armtrack.tracker.fitting.objective` builds the fit's objective on them.
+
+Example:
+    >>> import torch
+    >>> from armtrack.tracker.fitting.kinematics import forward_kinematics
+    >>> pose = forward_kinematics(torch.tensor([1.0, 0, 0, 0]), torch.tensor(0.5), ArmBody())
+    >>> d = surface_distance(pose.elbow_mm[None], pose, ArmBody())
+    >>> round(float(d), 1)  # the elbow centre lies one upper-arm radius inside the surface
+    -45.0
 """
 
 from __future__ import annotations
 
 import dataclasses
 from collections.abc import Sequence
-from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
-from armtrack.tracker.fitting.body import ArmBody
-from armtrack.tracker.fitting.kinematics import ArmPose
 
-if TYPE_CHECKING:
-    from armtrack.tracker.fitting.arm_fit import FitConfig
+from armtrack.tracker.fitting.body import ArmBody
+from armtrack.tracker.fitting.fit_config import FitConfig
+from armtrack.tracker.fitting.kinematics import ArmPose
 
 __all__ = ["robust_kernel", "select_arm_points", "surface_distance", "torso_distance"]
 
