@@ -29,10 +29,9 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from armtrack.fileio import atomic_write  # noqa: E402
 from armtrack.tracker.experiments.batch import run_batch  # noqa: E402
 from armtrack.tracker.experiments.experiment import load_experiment, plan_experiment  # noqa: E402
-
-from armtrack.fileio import atomic_write  # noqa: E402
 
 
 def experiment(path: Path, frames: int) -> Path:

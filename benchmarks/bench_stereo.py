@@ -29,11 +29,12 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "benchmarks"))
 
+from bench_render import arm_scene  # noqa: E402
+
 from armtrack.tracker.sensing.cameras import load_rig  # noqa: E402
 from armtrack.tracker.sensing.pointcloud import frame_point_cloud  # noqa: E402
 from armtrack.tracker.sensing.stereo import StereoConfig, depth_errors, summarize_errors  # noqa: E402
 from armtrack.tracker.synthetic.render import BackgroundConfig, render_views  # noqa: E402
-from bench_render import arm_scene  # noqa: E402
 
 CONFIGS: dict[str, dict] = {
     "default (3way, x0.5, internal LR, filters)": {},

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import pytest
 import torch
+
 from armtrack.tracker.fitting.body import ArmBody
 
 REPO = Path(__file__).resolve().parents[2]

@@ -6,6 +6,7 @@ inverted-arm scene as rendered, and the reach motion rendered here through the 1
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
@@ -19,6 +20,9 @@ from pathlib import Path
 
 import pytest
 import yaml
+from typer.testing import CliRunner
+
+from armtrack.cli import app
 from armtrack.tracker.experiments import batch as batch_mod
 from armtrack.tracker.experiments.batch import (
     BatchError,
@@ -28,9 +32,6 @@ from armtrack.tracker.experiments.batch import (
     write_summary,
 )
 from armtrack.tracker.experiments.experiment import load_experiment, plan_experiment
-from typer.testing import CliRunner
-
-from armtrack.cli import app
 
 REPO = Path(__file__).resolve().parents[2]
 INVERTED = REPO / "sample_scenes" / "inverted_arm"
@@ -295,3 +296,87 @@ def test_cli_dry_run_report_and_errors(reference: tuple[Path, Path], tmp_path: P
     assert not (tmp_path / "bad").exists()
     r = cli.invoke(app, ["batch", str(exp), "--backend", "slurm"])
     assert r.exit_code == 2 and "local or ray" in r.output
+
+
+def _descendants(pid: int) -> list:  # type: ignore[type-arg]
+    psutil = pytest.importorskip("psutil")
+    try:
+        return psutil.Process(pid).children(recursive=True)
+    except psutil.NoSuchProcess:
+        return []
+
+
+def _start_batch(tmp_path: Path, frames: str) -> tuple[subprocess.Popen, Path, Path]:  # type: ignore[type-arg]
+    """`armtrack batch` on one scene folder and one setting, in its own session; returns once a
+    worker is inside a task (a partial folder exists)."""
+    doc = {
+        "name": "stop",
+        "scenes": [{"dir": str(INVERTED), "frames": frames}],
+        "base_set": {"figures": False, "fit.max_iter": 6},
+        "grid": {"fit.prior": ["none"]},
+    }
+    exp = tmp_path / "exp.yaml"
+    exp.write_text(yaml.safe_dump(doc), encoding="utf-8")
+    runs = tmp_path / "runs"
+    armtrack = Path(sys.executable).parent / "armtrack"
+    cmd = [str(armtrack), "batch", str(exp), "-o", str(runs), "--workers", "1", "--no-report"]
+    proc = subprocess.Popen(
+        cmd,
+        env={**os.environ, "OMP_NUM_THREADS": "1"},
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        start_new_session=True,
+    )
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None:
+        if list(runs.glob("*/.*.partial-*")):
+            return proc, exp, runs
+        time.sleep(0.02)
+    if proc.poll() is None:
+        os.killpg(proc.pid, signal.SIGKILL)
+    pytest.fail(f"the batch never started a task: {proc.communicate()[1].decode()[-2000:]}")
+
+
+@pytest.mark.slow
+def test_killing_the_batch_kills_its_workers(tmp_path: Path) -> None:
+    # regression: after `kill -9` of `armtrack batch` its workers went on with their tasks
+    psutil = pytest.importorskip("psutil")
+    proc, _, _ = _start_batch(tmp_path, "0:40")
+    children = _descendants(proc.pid)
+    try:
+        assert children, "the batch has no worker process"
+        os.kill(proc.pid, signal.SIGKILL)  # the batch only: its workers must follow by themselves
+        proc.wait(timeout=10)
+        _, alive = psutil.wait_procs(children, timeout=5)
+        assert not alive, f"workers outlived the batch: {[p.pid for p in alive]}"
+    finally:
+        for p in children:
+            with contextlib.suppress(psutil.NoSuchProcess):
+                p.kill()
+
+
+@pytest.mark.slow
+def test_sigterm_stops_the_batch_cleanly_and_it_resumes(tmp_path: Path) -> None:
+    psutil = pytest.importorskip("psutil")
+    proc, exp, runs = _start_batch(tmp_path, "0:3")
+    children = _descendants(proc.pid)
+    try:
+        os.kill(proc.pid, signal.SIGTERM)
+        assert proc.wait(timeout=20) == 143  # 128 + SIGTERM
+        _, err = proc.communicate()
+        assert "Traceback" not in err.decode() and "resume" in err.decode()
+        _, alive = psutil.wait_procs(children, timeout=5)
+        assert not alive, f"workers outlived the batch: {[p.pid for p in alive]}"
+    finally:
+        for p in children:
+            with contextlib.suppress(psutil.NoSuchProcess):
+                p.kill()
+    assert "interrupted" in (runs / "batch.log").read_text()
+    for p in _complete_folders(runs):
+        assert read_result(p) is not None, f"{p} has no result.json but looks complete"
+    plan = _plan(exp)
+    pending = [t for t in plan.tasks if task_state(runs, t) == "pending"]
+    assert pending
+    res = run_batch(plan, runs, workers=1)
+    assert res.failed == 0 and res.executed == len(pending) and res.runs_done == 1
+    assert not list(runs.glob("*/.*.partial-*"))

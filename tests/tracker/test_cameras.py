@@ -8,6 +8,8 @@ import cv2
 import numpy as np
 import pytest
 import torch
+
+from armtrack.config import ConfigError
 from armtrack.tracker.sensing import cameras as cams_mod
 from armtrack.tracker.sensing.cameras import (
     CalibrationError,
@@ -17,8 +19,6 @@ from armtrack.tracker.sensing.cameras import (
     read_calibration,
     write_calibration,
 )
-
-from armtrack.config import ConfigError
 
 REPO = Path(__file__).resolve().parents[2]
 TINY = REPO / "configs" / "rigs" / "tiny.yaml"

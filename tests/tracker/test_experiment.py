@@ -7,13 +7,13 @@ from pathlib import Path
 
 import pytest
 import yaml
+
+from armtrack.config import ConfigError
 from armtrack.tracker.experiments.experiment import (
     load_experiment,
     parse_frame_range,
     plan_experiment,
 )
-
-from armtrack.config import ConfigError
 
 REPO = Path(__file__).resolve().parents[2]
 INVERTED = str(REPO / "sample_scenes" / "inverted_arm")
@@ -162,10 +162,45 @@ def test_relative_paths_from_the_experiment_folder(tmp_path: Path) -> None:
 def test_parse_frame_range() -> None:
     assert parse_frame_range(None, 4) == range(4)
     assert parse_frame_range("1:", 4) == range(1, 4)
-    assert parse_frame_range("2:99", 4) == range(2, 4)
+    assert parse_frame_range("2:99", 4, clip=True) == range(2, 4)
     for bad in ("a:b", "1:2:3", "-1:2", "5:9"):
         with pytest.raises(ValueError):
             parse_frame_range(bad, 4)
+
+
+def test_a_frame_range_past_the_end_is_refused() -> None:
+    # regression: `render --frames 50:70` on a 60-frame scene rendered 50–59 without a word
+    with pytest.raises(ValueError, match=r"has 60 frame\(s\).*use 50:60"):
+        parse_frame_range("50:70", 60)
+    assert parse_frame_range("50:60", 60) == range(50, 60)
+
+
+def test_an_experiment_wide_range_is_cut_to_each_scene_but_a_scene_range_is_not(
+    tmp_path: Path,
+) -> None:
+    doc = {**BASE, "frames": "0:99", "scenes": [{"dir": INVERTED}]}
+    plan = _plan(tmp_path, doc)
+    assert len(plan.runs[0].spec["frames"]) == 40
+    doc = {**BASE, "scenes": [{"dir": INVERTED, "frames": "0:99"}]}
+    with pytest.raises(ConfigError, match=r"scenes\[0\]\.frames: '0:99' ends past the scene"):
+        _plan(tmp_path, doc)
+
+
+def test_a_bad_setting_key_is_blamed_on_the_experiment_not_the_base(tmp_path: Path) -> None:
+    # regression: the error named configs/track/default.yaml, which is fine
+    base = str(REPO / "configs" / "track" / "default.yaml")
+    doc = {
+        **BASE,
+        "base": base,
+        "grid": {},
+        "settings": [{"name": "typo", "set": {"fit.priorr": 1}}],
+    }
+    p = _write(tmp_path, doc)
+    with pytest.raises(ConfigError) as info:
+        plan_experiment(load_experiment(p), p)
+    msg = str(info.value)
+    assert msg.startswith(str(p)) and "setting 'typo'" in msg and "'fit.priorr'" in msg
+    assert "default.yaml" not in msg and len(msg) < 200
 
 
 def test_bundled_experiment_validates() -> None:

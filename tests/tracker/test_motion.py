@@ -6,6 +6,10 @@ import itertools
 
 import pytest
 import torch
+from hypothesis import given
+from hypothesis import strategies as st
+
+from armtrack.config import ConfigError, load_config
 from armtrack.limits.frames import REST_ROTATION
 from armtrack.limits.rotations import geodesic_angle, quaternion_to_matrix, random_quaternion
 from armtrack.tracker.synthetic.motion import (
@@ -16,10 +20,6 @@ from armtrack.tracker.synthetic.motion import (
     sample_motion,
     swing_twist_to_quaternion,
 )
-from hypothesis import given
-from hypothesis import strategies as st
-
-from armtrack.config import ConfigError, load_config
 
 
 def _deg(x: float) -> torch.Tensor:

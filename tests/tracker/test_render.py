@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from armtrack.tracker.sensing.cameras import Camera, Rig, load_rig
 from armtrack.tracker.synthetic import render as render_mod
 from armtrack.tracker.synthetic.render import BackgroundConfig, Primitive, View, render_views
@@ -170,7 +171,7 @@ def test_bad_inputs() -> None:
 # ---- the fast path (cached background, culled rays) against the plain reference -------------------
 def _posed_arm(frame: int) -> list[Primitive]:
     """The body model's primitives (torso, girdle, neck, head, arm, hand) in a pose of a sample scene."""
-    from armtrack.tracker.fitting.body import body_primitives
+    from armtrack.tracker.fitting.primitives import body_primitives
     from armtrack.tracker.synthetic.scene import load_scene
 
     scene = load_scene(

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from armtrack.tracker.experiments.report import (
     METRIC_COLUMNS,
     ReportError,

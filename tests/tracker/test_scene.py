@@ -7,6 +7,8 @@ import json
 import numpy as np
 import pytest
 import torch
+
+from armtrack.config import ConfigError
 from armtrack.limits.rotations import geodesic_angle
 from armtrack.tracker.synthetic.scene import (
     Placement,
@@ -16,8 +18,6 @@ from armtrack.tracker.synthetic.scene import (
     scene_from_mapping,
 )
 from armtrack.tracker.synthetic.scene_dir import SceneDir, SceneDirError, decode_depth, encode_depth
-
-from armtrack.config import ConfigError
 
 from .conftest import REPO
 
@@ -229,7 +229,8 @@ def test_truth_merges_by_frame(tmp_path) -> None:
 
 
 PUBLIC = {
-    "armtrack.tracker.fitting.body": {"ArmBody", "body_primitives", "load_body", "PART_IDS"},
+    "armtrack.tracker.fitting.body": {"ArmBody", "load_body", "PART_IDS"},
+    "armtrack.tracker.fitting.primitives": {"body_primitives"},
     "armtrack.tracker.fitting.kinematics": {
         "ArmPose",
         "forward_kinematics",
@@ -311,3 +312,93 @@ def test_truth_quaternion_signs_do_not_depend_on_the_frames_asked() -> None:
     full, part = scene.truth(), scene.truth([30, 5])
     assert part[0]["shoulder_quaternion_wxyz"] == full[30]["shoulder_quaternion_wxyz"]
     assert part[1]["shoulder_quaternion_wxyz"] == full[5]["shoulder_quaternion_wxyz"]
+
+
+KEYS = "motion: {keyframes: [{frame: 0, elevation_deg: 10, plane_deg: 0}, {frame: 1, elevation_deg: 20, plane_deg: 0}]}\n"
+
+
+@pytest.mark.parametrize(
+    ("yaml_text", "expected"),
+    [
+        (
+            "motion: {keyframes: [{frame: 0, elevation_deg: 10, plane_deg: 0, elbow_flexion_deg: .nan}]}\n",
+            r"motion\.keyframes\.0\.elbow_flexion_deg: Input should be a finite number \(got nan\)",
+        ),
+        ("noise_sigma: .inf\n", r"noise_sigma: Input should be a finite number \(got inf\)"),
+        ("fps: .nan\n", r"fps: Input should be a finite number"),
+        ("placement: {shoulder_mm: [0, .inf, 0]}\n", r"placement\.shoulder_mm\.1"),
+        ("background: {wall_y_mm: .nan}\n", r"background\.wall_y_mm"),
+        (
+            "n_frames: 60\nmotion: {keyframes: [{frame: 0, elevation_deg: 10, plane_deg: 0}, "
+            "{frame: 500, elevation_deg: 20, plane_deg: 0}]}\n",
+            r"motion\.keyframes\[1\]\.frame = 500 is after the scene's last frame 59 \(n_frames: 60\)",
+        ),
+        (
+            "n_frames: 2\nfps: 10\nmotion: {keyframes: [{time_s: 0, elevation_deg: 10, plane_deg: 0}, "
+            "{time_s: 1, elevation_deg: 20, plane_deg: 0}]}\n",
+            r"keyframes\[1\]\.time_s = 1 is after the scene's last frame 1",
+        ),
+    ],
+)
+def test_non_finite_and_out_of_range_values_are_refused(
+    tmp_path, yaml_text: str, expected: str
+) -> None:
+    # regression: NaN / inf and a keyframe past the end passed validation
+    f = _write(tmp_path / "bad_scene.yaml", "rig: configs/rigs/tiny.yaml\n" + yaml_text)
+    with pytest.raises(ConfigError, match=expected) as err:
+        load_scene(f, strict=True)
+    assert "\n" not in str(err.value) and len(str(err.value)) < 250, str(err.value)
+
+
+def test_a_scene_cut_short_on_purpose_keeps_its_later_keyframes(tmp_path, caplog) -> None:
+    f = _write(tmp_path / "s.yaml", "rig: configs/rigs/tiny.yaml\n" + KEYS)
+    with caplog.at_level("INFO"):
+        scene = load_scene(f, ["n_frames=1"], strict=True)
+    assert scene.config.n_frames == 1 and "keyframes[1]" in caplog.text
+    _write(f, "rig: configs/rigs/tiny.yaml\nn_frames: 1\n" + KEYS)  # a resolved, cut-short scene
+    assert load_scene(f).config.n_frames == 1
+
+
+def test_a_camera_facing_away_from_the_subject_is_refused(tmp_path) -> None:
+    rig = (REPO / "configs" / "rigs" / "tiny.yaml").read_text()
+    away = rig.replace("target_mm: [200.0, 200.0, -150.0]", "target_mm: [1449.5, 3766.6, 350.0]", 1)
+    _write(tmp_path / "rig.yaml", away)
+    f = _write(tmp_path / "s.yaml", "rig: rig.yaml\nn_frames: 1\n")
+    with pytest.raises(ConfigError, match=r"camera 'cam0' faces away from the subject"):
+        load_scene(f, strict=True)
+    assert load_scene(f).rig.names[0] == "cam0"  # a scene folder's own file still loads
+
+
+def test_a_render_that_fails_writes_nothing(tmp_path, monkeypatch) -> None:
+    # regression: a failed render left calibration.yaml, scene.yaml and truth.json behind
+    from armtrack.tracker.synthetic import scene as scene_mod
+
+    scene = scene_from_mapping(TINY)
+
+    def broken(self, frame, **kw):  # type: ignore[no-untyped-def]
+        raise ValueError("cannot render")
+
+    monkeypatch.setattr(scene_mod.Scene, "render_frame", broken)
+    with pytest.raises(ValueError, match="cannot render"):
+        scene_mod.render_scene(scene, tmp_path / "out")
+    assert not (tmp_path / "out").exists() or not any((tmp_path / "out").rglob("*"))
+    with pytest.raises(ValueError, match=r"outside the scene, which has frames 0…1"):
+        scene_mod.render_scene(scene_from_mapping(TINY), tmp_path / "out2", [1, 2])
+    assert not (tmp_path / "out2").exists()
+
+
+@pytest.mark.parametrize(
+    "yaml_text",
+    [
+        "placement: {yaw_deg: 3}\nT_world_thorax: [[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]\n",
+        "motion: {keyframes: [{frame: 0, elevation_deg: 1}]}\n",
+    ],
+)
+def test_validation_errors_do_not_append_the_whole_config(tmp_path, yaml_text: str) -> None:
+    # regression: a cross-field error was followed by "(got {...every field of the scene...})"
+    f = _write(tmp_path / "s.yaml", "rig: configs/rigs/tiny.yaml\ndescription: " + "x" * 300 + "\n")
+    f.write_text(f.read_text() + yaml_text)
+    with pytest.raises(ConfigError) as err:
+        load_scene(f)
+    assert "got {" not in str(err.value) and "xxxxxxxx" not in str(err.value), str(err.value)
+    assert len(str(err.value)) < 250

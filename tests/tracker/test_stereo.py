@@ -7,6 +7,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+
+from armtrack.config import ConfigError, load_config
 from armtrack.tracker.sensing import pointcloud as pc_mod
 from armtrack.tracker.sensing import stereo as stereo_mod
 from armtrack.tracker.sensing.cameras import Camera, Rig, load_rig
@@ -20,8 +22,6 @@ from armtrack.tracker.sensing.stereo import (
     stereo_pair_points,
 )
 from armtrack.tracker.synthetic.render import Primitive, render_views
-
-from armtrack.config import ConfigError, load_config
 
 TINY = Path(__file__).resolve().parents[2] / "configs" / "rigs" / "tiny.yaml"
 # full-resolution matching on the tiny rig (its 160x120 images are already small)
@@ -254,3 +254,64 @@ def test_cli_stereo_end_to_end(scene, tmp_path: Path) -> None:
     cfg.write_text("scal: 1.0\n")
     res = runner.invoke(app, ["stereo", str(root), "--config", str(cfg)])
     assert res.exit_code == 2 and "scal" in res.output
+
+
+def _wide_pair_rig(baseline_mm: float, width: int = 320) -> Rig:
+    """Three parallel cameras 2 m from the arm, the pair (a, b) ``baseline_mm`` apart."""
+    kw = {"fx": width * 1.25, "width": width, "height": width * 3 // 4}
+
+    def cam(name: str, x: float) -> Camera:
+        return Camera.look_at(name, eye_mm=(x, 2200.0, 350.0), target_mm=(x, 0.0, -150.0), **kw)
+
+    cams = [cam("a", 200.0 + baseline_mm / 2), cam("b", 200.0 - baseline_mm / 2), cam("c", 200.0)]
+    return Rig(cams, pairs=(("a", "b"), ("c", "b")))
+
+
+def test_a_disparity_range_wider_than_the_image_is_refused_up_front() -> None:
+    # regression: a 1783 mm baseline at 320 px crashed cv2.StereoSGBM ("Failed to allocate
+    # 18446744073708432093 bytes") instead of saying what was wrong with the rig
+    rig = _wide_pair_rig(1783.0)
+    with pytest.raises(StereoError) as info:
+        stereo_mod.rig_pairs(rig, StereoConfig())
+    msg = str(info.value)
+    assert "\n" not in msg and "pair (a, b)" in msg and "baseline 1783 mm" in msg
+    best = int(msg.split(" px) is about ")[1].split(" mm")[0])
+    assert 100 < best < 1783
+    # the baseline it proposes does work at that resolution and depth range
+    stereo_mod.rig_pairs(_wide_pair_rig(best * 0.9), StereoConfig())
+    calib = calibrate_pair(rig["a"], rig["b"], scale=0.5)
+    img = np.zeros((240, 320, 3), np.uint8)
+    with pytest.raises(StereoError, match="pair"):  # match_pair says the same on its own
+        match_pair(img, img, calib, StereoConfig())
+
+
+def test_cli_stereo_refuses_a_rig_it_cannot_match_in_one_line(tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from armtrack.cli import app
+    from armtrack.tracker.sensing.cameras import write_calibration
+    from armtrack.tracker.synthetic.scene_dir import SceneDir
+
+    rig = _wide_pair_rig(1783.0)
+    root = tmp_path / "scene"
+    sd = SceneDir(root)
+    root.mkdir()
+    write_calibration(rig, sd.calibration_yaml)
+    img = np.zeros((240, 320, 3), np.uint8)
+    for cam in rig.names:
+        (root / "images" / cam).mkdir(parents=True)
+        cv2.imwrite(str(root / "images" / cam / "000000.png"), img)
+    res = CliRunner().invoke(app, ["stereo", str(root), "-o", str(tmp_path / "c")])
+    assert res.exit_code == 2, res.output
+    assert "pair (a, b)" in res.output and "Traceback" not in res.output
+    assert not (tmp_path / "c").exists()
+
+
+@pytest.mark.parametrize(
+    ("overrides", "key"),
+    [(["roi_max_mm=[.inf, 1100, 800]"], "roi_max_mm.0"), (["voxel_mm=.nan"], "voxel_mm")],
+)
+def test_non_finite_stereo_values_are_refused(overrides: list[str], key: str) -> None:
+    # regression: an infinite region of interest or a NaN voxel size passed validation
+    with pytest.raises(ConfigError, match=rf"{key}: Input should be a finite number"):
+        load_config(StereoConfig, {}, overrides)

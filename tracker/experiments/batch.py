@@ -24,11 +24,14 @@ moment — Ctrl-C, a killed worker, a killed batch — leaves no folder that loo
 next run removes the partial folders and does the task again. A failed task's folder keeps only
 ``result.json`` and ``run.log``.
 
-**Backends.** ``local`` runs tasks in a pool of ``workers`` processes (spawned, not forked);
-``ray`` submits the same function as Ray tasks (``ray.init(address)``; a local cluster sized to
-``workers`` when no address is given). Every task caps torch, OpenCV and OpenMP to
-``threads_per_task`` threads (default 1), so results do not depend on the backend or the number
-of workers, and ``workers`` tasks keep as many cores busy without oversubscribing them.
+**Backends** (:mod:`armtrack.tracker.experiments.backends`): ``local`` runs tasks in a pool of
+``workers`` spawned processes; ``ray`` submits the same function as Ray tasks. Every task caps
+torch, OpenCV and OpenMP to ``threads_per_task`` threads (default 1), so results do not depend on
+the backend or the number of workers.
+
+**Stopping.** Ctrl-C or SIGTERM stops the batch: tasks not started are dropped, the workers are
+terminated, and the next run resumes. Local workers also die with the batch process when it is
+killed outright (``kill -9``).
 
 **Failures.** An exception in a task is recorded in its ``result.json`` (``"Type: message"`` and
 the traceback) and the other tasks go on; a task is retried up to ``retry`` times within one
@@ -39,15 +42,14 @@ those). Tasks whose dependency failed are recorded as failed too (``DependencyFa
 from __future__ import annotations
 
 import contextlib
-import csv
 import dataclasses
-import io
 import json
 import logging
-import math
 import os
 import shutil
+import signal
 import socket
+import threading
 import time
 import traceback
 import uuid
@@ -56,17 +58,25 @@ from concurrent.futures import FIRST_COMPLETED, Future, wait
 from pathlib import Path
 from typing import Any
 
-from armtrack.tracker.experiments.experiment import Plan, Task
-from armtrack.tracker.experiments.report_data import LEADING_COLUMNS, METRIC_COLUMNS
-from armtrack.tracker.experiments.report_data import TIMING_COLUMNS as _TIMING_VALUE_COLUMNS
-
 from armtrack.fileio import atomic_write
+from armtrack.threads import available_cpus, set_threads
+from armtrack.tracker.experiments.backends import BACKENDS, BatchError, LocalBackend, RayBackend
+from armtrack.tracker.experiments.experiment import Plan, Task
+from armtrack.tracker.experiments.summary import (
+    METRIC_COLUMNS,
+    RESULT_FILE,
+    read_plan,
+    read_result,
+    summary_rows,
+    write_summary,
+)
 
 __all__ = [
     "BACKENDS",
     "METRIC_COLUMNS",
     "RESULT_FILE",
     "BatchError",
+    "BatchInterrupted",
     "BatchResult",
     "clean_partials",
     "execute_task",
@@ -80,51 +90,19 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-RESULT_FILE = "result.json"
-BACKENDS = ("local", "ray")
 
-#: Label columns of ``summary.csv`` after ``run_id``; the metric columns (``METRIC_COLUMNS``,
-#: copied from each run's ``metrics.json``) come after ``status``: the contract that
-#: :mod:`armtrack.tracker.experiments.report_data` reads.
-LABEL_COLUMNS = LEADING_COLUMNS[1:]
-#: Columns of ``timings.csv``.
-TIMING_COLUMNS = ("run_id", "scene", "setting", *_TIMING_VALUE_COLUMNS)
-
-#: Environment variables that cap the threads of OpenMP / BLAS libraries in a worker.
-THREAD_ENV = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMEXPR_NUM_THREADS")
-
-
-class BatchError(RuntimeError):
-    """A batch that cannot start (RUNS folder locked or unusable, Ray missing or unreachable)."""
+class BatchInterrupted(KeyboardInterrupt):
+    """The batch was stopped by SIGTERM (SIGINT gives a plain ``KeyboardInterrupt``)."""
 
 
 # ----------------------------------------------------------------------------- one task
 
 
-def _cap_threads(n: int) -> None:
-    for k in THREAD_ENV:
-        os.environ[k] = str(n)
-    import cv2
-    import torch
-
-    torch.set_num_threads(n)
-    with contextlib.suppress(RuntimeError):  # already set once in this process
-        torch.set_num_interop_threads(n)
-    cv2.setNumThreads(n)
-
-
-def _init_worker(threads: int) -> None:
-    """Process-pool initializer: cap the threads before torch / OpenCV start their pools."""
-    for k in THREAD_ENV:
-        os.environ[k] = str(threads)
-
-
 def _run_limits(spec: Mapping[str, Any], out: Path, runs: Path) -> dict[str, Any]:
-    from armtrack.limits.cli import fit_files
+    from armtrack.config import load_config, save_config
     from armtrack.limits.model import LimitsConfig
     from armtrack.limits.synth import SubjectROM, write_synthetic_subject
-
-    from armtrack.config import load_config, save_config
+    from armtrack.limits.workflows import fit_files
 
     rom = load_config(SubjectROM, spec["subject"])
     cfg = load_config(LimitsConfig, spec["config"])
@@ -147,11 +125,14 @@ def _run_limits(spec: Mapping[str, Any], out: Path, runs: Path) -> dict[str, Any
 
 
 def _run_render(spec: Mapping[str, Any], out: Path, runs: Path) -> dict[str, Any]:
-    from armtrack.tracker.synthetic.scene import render_scene, scene_from_mapping
+    from armtrack.tracker.stages import render_scene_file
+    from armtrack.tracker.synthetic.scene import scene_from_mapping
 
     scene = scene_from_mapping(spec["scene"])
     t0 = time.perf_counter()
-    result = render_scene(scene, out, spec["frames"], depth=bool(spec.get("depth", False)))
+    _, _, result = render_scene_file(
+        scene, out, frames=spec["frames"], depth=bool(spec.get("depth", False))
+    )
     return {"render_s": time.perf_counter() - t0, "render_frames": len(result.rendered)}
 
 
@@ -161,27 +142,35 @@ def _in_runs(path: str, runs: Path) -> Path:
 
 
 def _run_clouds(spec: Mapping[str, Any], out: Path, runs: Path) -> dict[str, Any]:
-    from armtrack.tracker.sensing.pointcloud import write_scene_clouds
-    from armtrack.tracker.sensing.stereo import StereoConfig
+    import numpy as np
 
     from armtrack.config import load_config
+    from armtrack.tracker.sensing.stereo import StereoConfig
+    from armtrack.tracker.stages import compute_clouds
 
     cfg = load_config(StereoConfig, spec["stereo"])
-    return write_scene_clouds(_in_runs(spec["scene_dir"], runs), out, cfg, spec["frames"])
+    run = compute_clouds(
+        _in_runs(spec["scene_dir"], runs),
+        out,
+        cfg,
+        frames=spec["frames"],
+        overwrite=True,
+        keep_going=False,
+        quality=False,
+    )
+    return {
+        "stereo_s": run.total_s,
+        "stereo_frames": len(run.written),
+        "points_median": float(np.median(run.n_points)) if run.n_points else 0.0,
+    }
 
 
 def _run_track(spec: Mapping[str, Any], out: Path, runs: Path) -> dict[str, Any]:
-    from armtrack.tracker.fitting.sequence import TrackConfig, track_scene
+    from armtrack.tracker.stages import load_limits_model, track_config, track_scene
 
-    from armtrack.config import load_config
-
-    cfg = load_config(TrackConfig, spec["track"])
-    model = None
+    cfg = track_config(spec["track"])
     model_path = spec.get("limits_model")
-    if model_path is not None:
-        from armtrack.limits.model import JointLimitModel
-
-        model = JointLimitModel.load(_in_runs(model_path, runs), side="right")
+    model = None if model_path is None else load_limits_model(_in_runs(model_path, runs))
     run = track_scene(
         _in_runs(spec["scene_dir"], runs),
         out,
@@ -218,15 +207,6 @@ def _publish(partial: Path, final: Path, result: Mapping[str, Any]) -> None:
     os.replace(partial, final)
 
 
-def read_result(folder: str | Path) -> dict[str, Any] | None:
-    """A task folder's ``result.json`` (``None`` when absent or unreadable: not done)."""
-    try:
-        data = json.loads((Path(folder) / RESULT_FILE).read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        return None
-    return data if isinstance(data, dict) and data.get("status") in ("done", "failed") else None
-
-
 def execute_task(
     task: Mapping[str, Any], runs_dir: str, threads: int = 1, attempt: int = 1
 ) -> dict[str, Any]:
@@ -238,7 +218,7 @@ def execute_task(
         The task's ``result.json`` content (``status`` done or failed).
     """
     t_start = time.perf_counter()
-    _cap_threads(threads)
+    set_threads(threads, opencv=True)
     runs = Path(runs_dir)
     final = runs / task["out"]
     final.parent.mkdir(parents=True, exist_ok=True)
@@ -322,92 +302,6 @@ def _record_failure(runs: Path, task: Task, error: str, attempt: int) -> dict[st
     return result
 
 
-# ----------------------------------------------------------------------------- backends
-
-
-class _LocalBackend:
-    """A pool of spawned worker processes (``concurrent.futures``)."""
-
-    name = "local"
-    crash_kills_all = True  # a dead worker breaks the whole pool
-
-    def __init__(self, workers: int, threads: int) -> None:
-        self.workers, self.threads = workers, threads
-        self._pool = self._new_pool()
-
-    def _new_pool(self) -> Any:
-        import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor
-
-        return ProcessPoolExecutor(
-            max_workers=self.workers,
-            mp_context=multiprocessing.get_context("spawn"),
-            initializer=_init_worker,
-            initargs=(self.threads,),
-        )
-
-    def submit(self, task: Task, runs: Path, attempt: int) -> Future:
-        return self._pool.submit(execute_task, task.to_dict(), str(runs), self.threads, attempt)
-
-    def is_crash(self, err: BaseException) -> bool:
-        from concurrent.futures.process import BrokenProcessPool
-
-        if isinstance(err, BrokenProcessPool):
-            self._pool.shutdown(wait=False, cancel_futures=True)
-            self._pool = self._new_pool()
-            return True
-        return False
-
-    def close(self, cancel: bool = False) -> None:
-        self._pool.shutdown(wait=not cancel, cancel_futures=cancel)
-
-
-class _RayBackend:
-    """Ray tasks (``num_cpus=1`` each) on a cluster, or on a local one started here."""
-
-    name = "ray"
-    crash_kills_all = False
-
-    def __init__(self, workers: int, threads: int, address: str | None) -> None:
-        try:
-            import ray
-        except ImportError:
-            raise BatchError(
-                "--backend ray needs the 'ray' package (pip install 'ray==2.61.0')"
-            ) from None
-        self.threads = threads
-        env = {k: str(threads) for k in THREAD_ENV}
-        kwargs: dict[str, Any] = {
-            "include_dashboard": False,
-            "log_to_driver": False,
-            "runtime_env": {"env_vars": env},
-            "ignore_reinit_error": True,
-        }
-        if address is None:
-            kwargs["num_cpus"] = workers * threads
-        try:
-            ray.init(address=address, **kwargs)
-        except (ConnectionError, RuntimeError, ValueError) as err:
-            raise BatchError(
-                f"cannot connect to the Ray cluster at {address!r}: {err}; start one with "
-                "'ray start --head' or omit --address for a local one"
-            ) from None
-        self._ray = ray
-        self._remote = ray.remote(num_cpus=threads, max_retries=0)(execute_task)
-        self.workers = max(1, int(ray.cluster_resources().get("CPU", workers)) // threads)
-
-    def submit(self, task: Task, runs: Path, attempt: int) -> Future:
-        ref = self._remote.remote(task.to_dict(), str(runs), self.threads, attempt)
-        return ref.future()
-
-    def is_crash(self, err: BaseException) -> bool:
-        exc = self._ray.exceptions
-        return isinstance(err, exc.WorkerCrashedError | exc.NodeDiedError | exc.RayTaskError)
-
-    def close(self, cancel: bool = False) -> None:
-        self._ray.shutdown()
-
-
 # ----------------------------------------------------------------------------- the batch
 
 
@@ -464,11 +358,22 @@ def _locked(runs: Path) -> Iterator[None]:
             fcntl.flock(f, fcntl.LOCK_UN)
 
 
-def _default_workers() -> int:
+@contextlib.contextmanager
+def _sigterm_stops() -> Iterator[None]:
+    """While inside, SIGTERM raises :class:`BatchInterrupted` (in the main thread only), so a
+    terminated batch stops its workers and leaves its RUNS folder resumable, as Ctrl-C does."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def stop(signum: int, frame: Any) -> None:
+        raise BatchInterrupted(f"stopped by signal {signal.Signals(signum).name}")
+
+    old = signal.signal(signal.SIGTERM, stop)
     try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # not Linux
-        return max(1, os.cpu_count() or 1)
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
 
 
 def run_batch(
@@ -502,8 +407,8 @@ def run_batch(
 
     Raises:
         BatchError: the folder is used by another batch, an unknown backend, Ray unavailable.
-        KeyboardInterrupt: passed on after cancelling what had not started (partial folders
-            are removed by the next run).
+        KeyboardInterrupt: Ctrl-C, or :class:`BatchInterrupted` on SIGTERM: passed on after
+            terminating the workers (the next run removes their partial folders and resumes).
     """
     if backend not in BACKENDS:
         raise BatchError(f"unknown backend {backend!r}; expected one of {', '.join(BACKENDS)}")
@@ -511,7 +416,7 @@ def run_batch(
         raise BatchError("retry must be ≥ 0, threads_per_task and workers ≥ 1")
     runs = Path(runs_dir).resolve()
     t0 = time.perf_counter()
-    with _locked(runs):
+    with _sigterm_stops(), _locked(runs):
         removed = clean_partials(runs)
         if experiment_text is not None:
             with atomic_write(runs / "experiment.yaml") as f:
@@ -540,11 +445,11 @@ def run_batch(
                 on_event("start", t, None)
         executed, failures = 0, []
         if todo:
-            n_workers = workers or _default_workers()
+            n_workers = workers or available_cpus()
             be: Any = (
-                _LocalBackend(n_workers, threads_per_task)
+                LocalBackend(n_workers, threads_per_task, execute_task)
                 if backend == "local"
-                else _RayBackend(n_workers, threads_per_task, address)
+                else RayBackend(n_workers, threads_per_task, address, execute_task)
             )
             interrupted = True
             try:
@@ -662,142 +567,3 @@ def _log_line(runs: Path, message: str) -> None:
     stamp = time.strftime("%Y-%m-%dT%H:%M:%S")
     with open(runs / "batch.log", "a", encoding="utf-8") as f:
         f.write(f"{stamp} {message}\n")
-
-
-# ----------------------------------------------------------------------------- the summary
-
-
-def read_plan(runs_dir: str | Path) -> dict[str, Any]:
-    """``RUNS/plan.json`` as written by :func:`run_batch`.
-
-    Raises:
-        BatchError: missing or unreadable (not a RUNS folder of ``armtrack batch``).
-    """
-    p = Path(runs_dir) / "plan.json"
-    try:
-        doc = json.loads(p.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise BatchError(
-            f"{p} not found: {runs_dir} is not a RUNS folder of 'armtrack batch' (run "
-            "'armtrack batch EXPERIMENT.yaml -o RUNS' first)"
-        ) from None
-    except (OSError, ValueError) as err:
-        raise BatchError(f"{p}: unreadable ({err}); run the batch again to rewrite it") from None
-    if doc.get("format") != "armtrack-batch-plan":
-        raise BatchError(f"{p}: not an armtrack batch plan")
-    return doc
-
-
-def _cell(v: Any) -> str:
-    if v is None:
-        return ""
-    if isinstance(v, bool):
-        return str(v).lower()
-    if isinstance(v, float):
-        return "" if not math.isfinite(v) else f"{v:.6g}"
-    if isinstance(v, list | dict):
-        return json.dumps(v)
-    return str(v)
-
-
-def summary_rows(
-    tasks: Sequence[Task], override_keys: Sequence[str], runs_dir: str | Path
-) -> tuple[list[str], list[list[str]], list[list[str]]]:
-    """The summary's header and rows, and the timing rows, from the run folders on disk.
-
-    Returns:
-        ``(summary header, summary rows, timing rows)``, rows sorted by run id; cells as text.
-    """
-    runs = Path(runs_dir)
-    by_id = {t.id: t for t in tasks}
-    header = ["run_id", *LABEL_COLUMNS, *override_keys, "status", *METRIC_COLUMNS, "error"]
-    rows, timing = [], []
-    cache: dict[str, dict[str, Any] | None] = {}
-
-    def info_of(task: Task) -> dict[str, Any]:
-        """A dependency's ``result.json`` "info" (read once: several runs share a scene)."""
-        if task.id not in cache:
-            cache[task.id] = read_result(runs / task.out)
-        return dict((cache[task.id] or {}).get("info") or {})
-
-    for t in sorted((t for t in tasks if t.kind == "track"), key=lambda t: t.id):
-        result = read_result(runs / t.out)
-        status = "pending" if result is None else result["status"]
-        metrics: dict[str, Any] = {}
-        if status == "done":
-            with contextlib.suppress(OSError, ValueError):
-                metrics = json.loads((runs / t.out / "metrics.json").read_text(encoding="utf-8"))
-        row = [t.id, *(t.label.get(k) for k in LABEL_COLUMNS)]
-        row += [t.label.get(k) for k in override_keys]
-        row += [status, *(metrics.get(k) for k in METRIC_COLUMNS)]
-        row.append((result or {}).get("error") if status == "failed" else None)
-        rows.append([_cell(v) for v in row])
-        info = dict((result or {}).get("info") or {})
-        stage: dict[str, Any] = {}
-        for d in t.deps:
-            dep = by_id.get(d)
-            if dep is None:
-                continue
-            dep_info = info_of(dep)
-            if dep.kind == "clouds":
-                stage["stereo_s"] = dep_info.get("stereo_s")
-                stage["stereo_frames"] = dep_info.get("stereo_frames")
-                for d2 in dep.deps:
-                    r = by_id.get(d2)
-                    if r is not None and r.kind == "render":
-                        ri = info_of(r)
-                        stage["render_s"] = ri.get("render_s")
-                        stage["render_frames"] = ri.get("render_frames")
-        fit_s, fit_frames = info.get("fit_s"), info.get("fit_frames")
-        fps = fit_frames / fit_s if fit_s and fit_frames else None
-        timing.append(
-            [
-                _cell(v)
-                for v in (
-                    t.id,
-                    t.label.get("scene"),
-                    t.label.get("setting"),
-                    stage.get("render_s", 0.0),
-                    stage.get("render_frames", 0),
-                    stage.get("stereo_s"),
-                    stage.get("stereo_frames"),
-                    fit_s,
-                    fit_frames,
-                    fps,
-                    (result or {}).get("attempts"),
-                )
-            ]
-        )
-    return header, rows, timing
-
-
-def _write_csv(path: Path, header: Sequence[str], rows: Sequence[Sequence[str]]) -> None:
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(header)
-    w.writerows(rows)
-    with atomic_write(path) as f:
-        f.write(buf.getvalue())
-
-
-def write_summary(plan: Plan | Mapping[str, Any], runs_dir: str | Path) -> Path:
-    """Write ``RUNS/summary.csv`` and ``RUNS/timings.csv`` from the run folders (atomically).
-
-    ``plan`` is a :class:`armtrack.tracker.experiments.experiment.Plan` or the content of ``RUNS/plan.json``.
-    The summary holds only deterministic values (labels, status, metrics, errors), so the same
-    experiment gives the same file whatever the backend or the interruptions; the seconds go to
-    ``timings.csv``.
-
-    Returns:
-        The path of ``summary.csv``.
-    """
-    runs = Path(runs_dir)
-    if isinstance(plan, Plan):
-        tasks, keys = list(plan.tasks), list(plan.override_keys)
-    else:
-        tasks = [Task.from_dict(d) for d in plan["tasks"]]
-        keys = list(plan["override_keys"])
-    header, rows, timing = summary_rows(tasks, keys, runs)
-    _write_csv(runs / "summary.csv", header, rows)
-    _write_csv(runs / "timings.csv", TIMING_COLUMNS, timing)
-    return runs / "summary.csv"

@@ -1,3 +1,4 @@
+# size: the experiment file format and its planner are one concept (validated while planned).
 """Experiment files: many tracking runs described by one YAML file (``armtrack batch``).
 
 An experiment names the scenes (a list, and/or a generator: motions × rigs × noise levels ×
@@ -283,15 +284,21 @@ def _digest(*parts: Any) -> str:
     return hashlib.sha256(json.dumps(parts, sort_keys=True, default=str).encode()).hexdigest()[:10]
 
 
-def parse_frame_range(spec: str | None, n_frames: int) -> range:
-    """``"A:B"`` (either end optional, B exclusive, clipped to ``n_frames``) or ``"A"`` → frames.
+def parse_frame_range(spec: str | None, n_frames: int, *, clip: bool = False) -> range:
+    """``"A:B"`` (either end optional, B exclusive) or ``"A"`` → frames of an ``n_frames`` scene.
+
+    A range that ends past the scene is refused, unless ``clip`` (then it is cut at the end: an
+    experiment-wide range applied to scenes of several lengths).
 
     Raises:
-        ValueError: not of that form, negative, or selecting no frame.
+        ValueError: not of that form, negative, ending past the scene (without ``clip``), or
+            selecting no frame.
 
     Example:
         >>> parse_frame_range("2:5", 10), parse_frame_range(":3", 10), parse_frame_range("4", 10)
         (range(2, 5), range(0, 3), range(4, 5))
+        >>> parse_frame_range("5:99", 10, clip=True)
+        range(5, 10)
     """
     if spec is None:
         return range(n_frames)
@@ -311,6 +318,11 @@ def parse_frame_range(spec: str | None, n_frames: int) -> range:
         ) from None
     if a < 0 or b < 0:
         raise ValueError(f"frame indices must be ≥ 0, got {spec!r}")
+    if b > n_frames and not clip and a < n_frames:
+        raise ValueError(
+            f"{spec!r} ends past the scene, which has {n_frames} frame(s) (0…{n_frames - 1}); "
+            f"use {a}:{n_frames} (or {a}:) instead"
+        )
     r = range(a, min(b, n_frames))
     if len(r) == 0:
         raise ValueError(f"{spec!r} selects no frame (the scene has frames 0…{n_frames - 1})")
@@ -391,12 +403,12 @@ def _scene_entries(exp: ExperimentConfig, source: Path | None) -> list[_SceneEnt
     def from_file(path: Path, overrides: list[str], label: str | None, frames: str | None) -> None:
         where = f"scene {path}"
         try:
-            scene = load_scene(path, overrides)
+            scene = load_scene(path, overrides, strict=True)
         except ConfigError as err:
             raise ConfigError(f"{where}: {err}") from None
         cfg = scene.config
         try:
-            fr = list(parse_frame_range(frames or exp.frames, cfg.n_frames))
+            fr = list(parse_frame_range(frames or exp.frames, cfg.n_frames, clip=frames is None))
         except ValueError as err:
             raise ConfigError(f"{where}: frames: {err}") from None
         name = label or cfg.name
@@ -442,7 +454,9 @@ def _scene_entries(exp: ExperimentConfig, source: Path | None) -> list[_SceneEnt
                 "first (armtrack render) or list its scene file as 'file:'"
             )
         try:
-            wanted = parse_frame_range(s.frames or exp.frames, max(available) + 1)
+            wanted = parse_frame_range(
+                s.frames or exp.frames, max(available) + 1, clip=s.frames is None
+            )
         except ValueError as err:
             raise ConfigError(f"scenes[{i}].frames: {err}") from None
         fr = [f for f in wanted if f in set(available)]
@@ -517,8 +531,9 @@ def _scene_name(path: Path) -> str:
 
 def _limits_task(exp: ExperimentConfig, source: Path | None) -> tuple[Task | None, str | None]:
     """The limits task (or ``None`` for a given model file) and the model's path."""
-    from armtrack.limits.model import JointLimitModel, LimitsConfig, ModelFileError
+    from armtrack.limits.model import LimitsConfig
     from armtrack.limits.synth import SubjectROM
+    from armtrack.tracker.stages.models import load_limits_model
 
     src = exp.limits
     if src is None:
@@ -526,9 +541,9 @@ def _limits_task(exp: ExperimentConfig, source: Path | None) -> tuple[Task | Non
     if src.model is not None:
         path = _resolve(src.model, "limits.model", source)
         try:
-            JointLimitModel.load(path, side="right")
-        except (ModelFileError, OSError, ValueError) as err:
-            raise ConfigError(f"limits.model: {path}: {err}") from None
+            load_limits_model(path)  # also refuses a model of another joint, side or frame
+        except (OSError, ValueError) as err:
+            raise ConfigError(f"limits.model: {err}") from None
         return None, str(path)
     rom = (
         load_config(SubjectROM, _resolve(src.subject, "limits.subject", source))
@@ -581,19 +596,27 @@ def plan_experiment(exp: ExperimentConfig, source: str | Path | None = None) -> 
     runs: list[Task] = []
     # each setting resolved once (the same for every scene): name, overrides, config, stereo, prior
     resolved: list[tuple[str, dict[str, Any], dict[str, Any], Any, bool]] = []
+    try:  # the base file's own mistakes are its own
+        base_data = config_to_dict(load_config(TrackConfig, base))
+    except ConfigError as err:
+        raise ConfigError(f"base: {err}") from None
+    exp_file = str(source) if source is not None else "experiment"
     for name, over in settings:
-        where = f"setting {name!r}" if name else "the base config"
+        where = f"setting {name!r}" if name else "base_set"
         try:
-            cfg = load_config(TrackConfig, base, _as_overrides(exp.base_set) + _as_overrides(over))
-        except ConfigError as err:
-            raise ConfigError(f"{where}: {err}") from None
-        if cfg.fit.prior in ("shoulder", "both") and model_path is None:
+            cfg = load_config(
+                TrackConfig, base_data, _as_overrides(exp.base_set) + _as_overrides(over)
+            )
+        except ConfigError as err:  # an override's mistake: blame the experiment, not the base
+            msg = str(err).removeprefix("config: ")
+            raise ConfigError(f"{exp_file}: {where} (base_set + its overrides): {msg}") from None
+        if cfg.fit.prior.uses_shoulder and model_path is None:
             raise ConfigError(
                 f"{where}: fit.prior={cfg.fit.prior} needs a joint-limit model; add "
                 "'limits: {model: MODEL.json}' or 'limits: {subject: ...}' to the experiment"
             )
         track = config_to_dict(cfg)
-        resolved.append((name, over, track, track["stereo"], cfg.fit.prior in ("shoulder", "both")))
+        resolved.append((name, over, track, track["stereo"], cfg.fit.prior.uses_shoulder))
     for e in scenes:
         for name, over, track, stereo, needs_model in resolved:
             cid = f"{e.label}-{_digest(e.identity, e.frames, stereo, code)}"

@@ -1,3 +1,4 @@
+# size: aggregation and the markdown and HTML writers of one report read best side by side.
 """The experiment report: does the joint-limit prior help, where, and by how much.
 
 ``armtrack batch EXPERIMENT.yaml -o RUNS/`` tracks many (scene, setting) pairs and writes a RUNS
@@ -16,9 +17,9 @@ frames over the total fit seconds. Every error is lower-is-better, so a negative
 improvement. Settings are listed baseline first, then by name; motions and scenes by name. The
 output depends only on the inputs (no timestamps), so rebuilding gives identical files.
 
-This module imports neither torch nor open3d at import time; matplotlib is imported inside the
-figure functions (:mod:`armtrack.tracker.experiments.report_figures`). Writing goes through
-:func:`armtrack.fileio.atomic_write` (imported when writing).
+Importing this module imports neither torch, OpenCV nor open3d (a report builds on a machine
+without them); matplotlib is imported inside the figure functions
+(:mod:`armtrack.tracker.experiments.report_figures`).
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from armtrack.fileio import atomic_write
 from armtrack.tracker.experiments.report_data import (
     METRIC_COLUMNS,
     STAGES,
@@ -553,8 +555,6 @@ def build_report(
         ReportError: ``summary.csv`` is missing or corrupt (see :func:`read_runs`).
         ValueError: an unknown format.
     """
-    from armtrack.fileio import atomic_write  # imports torch (via limits/__init__): write time only
-
     unknown = [f for f in formats if f not in ("md", "html")]
     if unknown:
         raise ValueError(

@@ -8,33 +8,18 @@ timestamp or software metadata, so redrawing the same runs gives identical bytes
 
 from __future__ import annotations
 
-import io
 import math
 from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
+
+from armtrack.plotting import png_bytes, pyplot
 from armtrack.tracker.experiments.report_data import STAGES, Runs, nanmean
 
 __all__ = ["errors_figure", "inverted_figure", "speed_figure", "twist_figure"]
 
 _FLEXED_DEG = 30.0  # the flexed-frame threshold of sequence_metrics (for the scatter's marker line)
-
-
-def _plt() -> Any:
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def _png(fig: Any) -> bytes:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=90, bbox_inches="tight", metadata={"Software": None})
-    _plt().close(fig)
-    return buf.getvalue()
 
 
 def _colours(settings: Sequence[str]) -> dict[str, Any]:
@@ -60,7 +45,7 @@ def errors_figure(runs: Runs, settings: Sequence[str]) -> bytes | None:
     }
     if not any(a.size for a in data["twist_error_deg"]):
         return None
-    plt = _plt()
+    plt = pyplot()
     colours = _colours(settings)
     fig, axes = plt.subplots(1, 3, figsize=(4.0 * 3, 3.6))
     for ax, (key, label) in zip(
@@ -92,7 +77,7 @@ def errors_figure(runs: Runs, settings: Sequence[str]) -> bytes | None:
         ax.grid(axis="y", alpha=0.3)
     axes[0].axhline(90, color="0.5", lw=0.8, ls="--")
     fig.suptitle("Per-frame errors, pooled over the done runs of each setting", fontsize=10)
-    return _png(fig)
+    return png_bytes(fig)
 
 
 def inverted_figure(runs: Runs, settings: Sequence[str]) -> bytes | None:
@@ -108,7 +93,7 @@ def inverted_figure(runs: Runs, settings: Sequence[str]) -> bytes | None:
             values[i, j] = 100 * nanmean(d)
     if not np.isfinite(values).any():
         return None
-    plt = _plt()
+    plt = pyplot()
     colours = _colours(settings)
     fig, ax = plt.subplots(figsize=(max(5.0, 1.3 * len(groups) + 2), 3.6))
     width = 0.8 / len(settings)
@@ -126,7 +111,7 @@ def inverted_figure(runs: Runs, settings: Sequence[str]) -> bytes | None:
     ax.legend(title="setting", fontsize=8, loc="upper left", bbox_to_anchor=(1.0, 1.0))
     ax.grid(axis="y", alpha=0.3)
     ax.set_title("Inverted-frame rate per setting and motion", fontsize=10)
-    return _png(fig)
+    return png_bytes(fig)
 
 
 def twist_figure(runs: Runs, settings: Sequence[str]) -> bytes | None:
@@ -138,7 +123,7 @@ def twist_figure(runs: Runs, settings: Sequence[str]) -> bytes | None:
     allx = allx[np.isfinite(allx)]
     if not allx.size:
         return None
-    plt = _plt()
+    plt = pyplot()
     colours = _colours(settings)
     lo, hi = math.floor(allx.min() / 10) * 10, math.ceil(allx.max() / 10) * 10
     edges = np.arange(lo, max(hi, lo + 10) + 10, 10.0)
@@ -166,7 +151,7 @@ def twist_figure(runs: Runs, settings: Sequence[str]) -> bytes | None:
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
     ax.set_title("Twist error against true elbow flexion (per frame, 10° bins)", fontsize=10)
-    return _png(fig)
+    return png_bytes(fig)
 
 
 def speed_figure(runs: Runs, settings: Sequence[str]) -> bytes | None:
@@ -178,7 +163,7 @@ def speed_figure(runs: Runs, settings: Sequence[str]) -> bytes | None:
     if not np.isfinite(values).any():
         return None
     values = np.nan_to_num(values)
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(max(5.0, 1.1 * len(settings) + 2), 3.6))
     x = np.arange(len(settings))
     bottom = np.zeros(len(settings))
@@ -194,4 +179,4 @@ def speed_figure(runs: Runs, settings: Sequence[str]) -> bytes | None:
     ax.legend(title="stage", fontsize=8, loc="upper left", bbox_to_anchor=(1.0, 1.0))
     ax.grid(axis="y", alpha=0.3)
     ax.set_title("Time per frame by stage", fontsize=10)
-    return _png(fig)
+    return png_bytes(fig)

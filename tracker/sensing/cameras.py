@@ -37,7 +37,8 @@ import numpy as np
 import torch
 from pydantic.dataclasses import dataclass as pydantic_dataclass
 
-from armtrack.config import STRICT, ConfigError, load_config
+from armtrack.config import STRICT_FINITE, ConfigError, load_config
+from armtrack.errors import InputError
 from armtrack.fileio import atomic_write
 
 __all__ = [
@@ -56,7 +57,7 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 
-class CalibrationError(ValueError):
+class CalibrationError(InputError):
     """A calibration file that cannot be used; the message names the file and the key."""
 
 
@@ -363,7 +364,7 @@ class Rig:
 
 
 # ---- rig configs (YAML) -----------------------------------------------------------------------
-@pydantic_dataclass(config=STRICT)
+@pydantic_dataclass(config=STRICT_FINITE)
 class CameraConfig:
     """One camera of a rig config. Give the pose either as ``eye_mm``/``target_mm``/``up`` or as ``T_world_cam``."""
 
@@ -391,7 +392,7 @@ class CameraConfig:
     """Explicit 4×4 camera → world transform (mm), instead of eye/target/up."""
 
 
-@pydantic_dataclass(config=STRICT)
+@pydantic_dataclass(config=STRICT_FINITE)
 class RigConfig:
     """A rig: cameras and stereo pairs."""
 

@@ -15,11 +15,12 @@ from __future__ import annotations
 import dataclasses
 import logging
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
 import open3d as o3d
+
 from armtrack.tracker.sensing.cameras import Rig
 from armtrack.tracker.sensing.stereo import PairResult, StereoConfig, match_pair, rig_pairs
 
@@ -29,7 +30,6 @@ __all__ = [
     "frame_point_cloud",
     "read_ply",
     "write_ply",
-    "write_scene_clouds",
 ]
 
 log = logging.getLogger(__name__)
@@ -184,7 +184,6 @@ def write_ply(cloud: FusedCloud, path: str) -> None:
     """
     import os
     import tempfile
-    from pathlib import Path
 
     dest = Path(path)
     dest.parent.mkdir(parents=True, exist_ok=True)
@@ -215,47 +214,3 @@ def read_ply(path: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         else np.zeros((len(pts), 3), np.uint8)
     )
     return pts, nrm, col
-
-
-def write_scene_clouds(
-    scene_dir: str | Path,
-    out_dir: str | Path,
-    cfg: StereoConfig | None = None,
-    frames: Sequence[int] | None = None,
-) -> dict[str, float]:
-    """Stereo on every frame of a scene folder: ``out_dir/<frame:06d>.ply`` per frame.
-
-    The clouds that runs then read (``track_scene(..., clouds_dir=out_dir)``), so that tracking
-    times hold no stereo and runs that share the clouds are timed alike.
-
-    Args:
-        scene_dir: a scene folder (:class:`armtrack.tracker.synthetic.scene_dir.SceneDir`).
-        out_dir: where the PLY files go (created).
-        cfg: stereo and filter parameters (defaults when ``None``).
-        frames: the frames (default: every frame with images).
-
-    Returns:
-        ``{"stereo_s": seconds, "stereo_frames": n, "points_median": median points per cloud}``.
-
-    Raises:
-        tracker.scene_dir.SceneDirError: unreadable calibration or missing images.
-    """
-    from armtrack.tracker.synthetic.scene_dir import SceneDir
-
-    sd = SceneDir(scene_dir)
-    rig = sd.rig()
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    cams = sorted({c for pair in rig.pairs for c in pair}) or list(rig.names)
-    todo = sd.frames(rig.names[0]) if frames is None else list(frames)
-    t0 = time.perf_counter()
-    n_points = []
-    for f in todo:
-        cloud = frame_point_cloud(sd.read_images(f, cams), rig, cfg)
-        write_ply(cloud, str(out / f"{f:06d}.ply"))
-        n_points.append(len(cloud.points))
-    return {
-        "stereo_s": time.perf_counter() - t0,
-        "stereo_frames": len(todo),
-        "points_median": float(np.median(n_points)) if n_points else 0.0,
-    }

@@ -36,6 +36,11 @@ from dataclasses import dataclass as std_dataclass
 from typing import Literal
 
 import torch
+from pydantic import Field, model_validator
+from pydantic.dataclasses import dataclass
+
+from armtrack.checks import as_float_tensor, check_last_dims
+from armtrack.config import STRICT_FINITE
 from armtrack.limits.frames import REST_ROTATION
 from armtrack.limits.rotations import (
     axis_angle_to_quaternion,
@@ -46,11 +51,6 @@ from armtrack.limits.rotations import (
     sign_consistent,
     slerp,
 )
-from pydantic import Field, model_validator
-from pydantic.dataclasses import dataclass
-
-from armtrack.checks import as_float_tensor, check_last_dims
-from armtrack.config import STRICT
 
 __all__ = [
     "EASINGS",
@@ -109,7 +109,7 @@ def quaternion_to_swing_twist(q: torch.Tensor) -> tuple[torch.Tensor, torch.Tens
     return torch.rad2deg(th), torch.rad2deg(ph), torch.rad2deg(tau)
 
 
-@dataclass(config=STRICT)
+@dataclass(config=STRICT_FINITE)
 class Keyframe:
     """One keyframe: when, the shoulder orientation (one of two forms) and the elbow flexion."""
 
@@ -172,7 +172,7 @@ class Keyframe:
         return swing_twist_to_quaternion(*args).to(dtype)
 
 
-@dataclass(config=STRICT)
+@dataclass(config=STRICT_FINITE)
 class MotionConfig:
     """Keyframed motion of the arm."""
 

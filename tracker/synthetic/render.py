@@ -1,3 +1,4 @@
+# size: the fast path must stay bit-identical to the reference renderer beside it (tested).
 """Headless CPU renderer: textured primitives seen by a calibrated rig (open3d ray casting).
 
 A scene is a list of :class:`Primitive` (capsules, ellipsoids, spheres, boxes) in world
@@ -53,10 +54,10 @@ from typing import Literal
 import cv2
 import numpy as np
 import open3d as o3d
-from armtrack.tracker.sensing.cameras import Camera, Rig
 from pydantic.dataclasses import dataclass as pydantic_dataclass
 
-from armtrack.config import STRICT
+from armtrack.config import STRICT_FINITE
+from armtrack.tracker.sensing.cameras import Camera, Rig
 
 __all__ = [
     "BACKGROUND_ID",
@@ -143,7 +144,7 @@ class View:
     part_id: np.ndarray
 
 
-@pydantic_dataclass(config=STRICT)
+@pydantic_dataclass(config=STRICT_FINITE)
 class BackgroundConfig:
     """The static textured background: a back wall behind the subject and a floor."""
 
@@ -164,11 +165,10 @@ class BackgroundConfig:
     wavelength_mm: tuple[float, float] = (40.0, 160.0)
     """Wavelength band of the background texture in mm (somewhat coarser than the parts': it is
     farther away). Much coarser bands leave the matcher too little detail and produce floating
-    mismatches in the stereo clouds (80–320 mm: ~8 % of the points; 40–160 mm: ~1.5 %)."""
+    mismatches in the stereo clouds."""
     levels: int = 4
     """The background texture is posterised into this many levels (flat patches with sharp edges,
-    looked up nearest-texel), so mostly-background images compress better as PNG (~30 % smaller
-    than smooth); 0 = smooth."""
+    looked up nearest-texel), so mostly-background images compress better as PNG; 0 = smooth."""
 
     def __post_init__(self) -> None:
         if self.levels == 1 or self.levels < 0:

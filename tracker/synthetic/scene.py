@@ -22,6 +22,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import logging
 import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -29,8 +30,15 @@ from typing import Annotated, Any
 
 import numpy as np
 import torch
-from armtrack.tracker.fitting.body import ArmBody, body_primitives, load_body
+from pydantic import Field, model_validator
+from pydantic.dataclasses import dataclass
+
+from armtrack.config import STRICT_FINITE, ConfigError, apply_overrides, config_to_dict, load_config
+from armtrack.fileio import atomic_write
+from armtrack.resources import portable, resolve_path
+from armtrack.tracker.fitting.body import ArmBody, load_body
 from armtrack.tracker.fitting.kinematics import ArmPose, forward_kinematics
+from armtrack.tracker.fitting.primitives import body_primitives
 from armtrack.tracker.sensing.cameras import Rig, load_rig
 from armtrack.tracker.synthetic.motion import (
     MotionConfig,
@@ -39,12 +47,6 @@ from armtrack.tracker.synthetic.motion import (
     sample_motion,
 )
 from armtrack.tracker.synthetic.render import BackgroundConfig, View, render_views
-from pydantic import Field, model_validator
-from pydantic.dataclasses import dataclass
-
-from armtrack.config import STRICT, ConfigError, apply_overrides, config_to_dict, load_config
-from armtrack.fileio import atomic_write
-from armtrack.resources import portable, resolve_path
 
 __all__ = [
     "DEFAULT_BODY",
@@ -60,6 +62,8 @@ __all__ = [
     "scene_from_mapping",
 ]
 
+log = logging.getLogger(__name__)
+
 DEFAULT_RIG = "configs/rigs/default.yaml"
 DEFAULT_BODY = "configs/body/default.yaml"
 
@@ -69,7 +73,7 @@ R_WORLD_THORAX_0 = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
 NonNeg = Annotated[float, Field(ge=0.0)]
 
 
-@dataclass(config=STRICT)
+@dataclass(config=STRICT_FINITE)
 class Placement:
     """Where the body stands: its shoulder's position and a turn about the vertical."""
 
@@ -80,7 +84,7 @@ class Placement:
     0 faces +Y (toward the cameras), positive turns counter-clockwise seen from above."""
 
 
-@dataclass(config=STRICT)
+@dataclass(config=STRICT_FINITE)
 class SceneConfig:
     """A synthetic scene: cameras, body, placement, motion and image settings."""
 
@@ -288,7 +292,7 @@ class Scene:
         return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()
 
 
-def _build(cfg: SceneConfig, source: Path | None) -> Scene:
+def _build(cfg: SceneConfig, source: Path | None, *, strict: bool = False) -> Scene:
     where = str(source) if source is not None else "scene"
     rig_path = _resolve(cfg.rig, "rig", source)
     try:
@@ -307,15 +311,61 @@ def _build(cfg: SceneConfig, source: Path | None) -> Scene:
         T = np.asarray(cfg.T_world_thorax, dtype=np.float64)
     else:
         T = placement_to_T_world_thorax(cfg.placement or Placement(), body)
-    return Scene(config=cfg, source=source, rig=rig, rig_path=rig_path, body=body, T_world_thorax=T)
+    scene = Scene(
+        config=cfg, source=source, rig=rig, rig_path=rig_path, body=body, T_world_thorax=T
+    )
+    _check_cameras(scene, where, strict=strict)
+    return scene
 
 
-def load_scene(path: str | Path, overrides: Sequence[str] = ()) -> Scene:
+def _check_keyframes(cfg: SceneConfig, where: str, *, strict: bool) -> None:
+    """Refuse (``strict``) or log a keyframe after the scene's last frame.
+
+    Scenes cut short on purpose (``n_frames`` overridden for a quick run, and the resolved
+    ``scene.yaml`` of such a render) leave their later keyframes out: that is not an error.
+    """
+    last = cfg.n_frames - 1
+    for i, k in enumerate(cfg.motion.keyframes):
+        if k.frame_index(cfg.fps) > last:
+            key, value = ("frame", k.frame) if k.frame is not None else ("time_s", k.time_s)
+            msg = (
+                f"{where}: motion.keyframes[{i}].{key} = {value:g} is after the scene's last "
+                f"frame {last} (n_frames: {cfg.n_frames}); move it to frame {last} or earlier, "
+                "or raise n_frames"
+            )
+            if strict:
+                raise ConfigError(msg)
+            log.info("%s (the motion is cut there)", msg)
+            return
+
+
+def _check_cameras(scene: Scene, where: str, *, strict: bool) -> None:
+    """Refuse (``strict``) or warn about a camera with the subject (its shoulder at frame 0)
+    behind it: it renders an empty image."""
+    shoulder = scene.pose(0).shoulder_mm[0].numpy()
+    for cam in scene.rig.cameras:
+        z = float((cam.T_cam_world @ np.append(shoulder, 1.0))[2])
+        if not z > 0:
+            x, y, zw = shoulder
+            msg = (
+                f"{where}: rig {portable(scene.rig_path)}: camera {cam.name!r} faces away from the "
+                f"subject (its shoulder at ({x:.0f}, {y:.0f}, {zw:.0f}) mm is {-z:.0f} mm behind "
+                "it); aim the camera's target_mm at the subject, or move the subject (placement)"
+            )
+            if strict:
+                raise ConfigError(msg)
+            log.warning("%s", msg)
+
+
+def load_scene(path: str | Path, overrides: Sequence[str] = (), *, strict: bool = False) -> Scene:
     """Load and resolve a scene file.
 
     Args:
         path: the scene YAML.
         overrides: dotted ``key=value`` overrides, e.g. ``("seed=3", "n_frames=2")``.
+        strict: for a scene file given by a user: refuse a camera facing away from the subject,
+            and a keyframe after the last frame unless ``overrides`` set ``n_frames`` (a scene
+            cut short on purpose); otherwise (a scene folder's own file) they are logged.
 
     Raises:
         ConfigError: missing file, invalid YAML, unknown keys, impossible values, or a rig/body
@@ -323,7 +373,9 @@ def load_scene(path: str | Path, overrides: Sequence[str] = ()) -> Scene:
     """
     p = Path(path)
     cfg = load_config(SceneConfig, p, overrides)
-    return _build(cfg, p.resolve())
+    cut_short = any(o.split("=", 1)[0].strip() == "n_frames" for o in overrides)
+    _check_keyframes(cfg, str(p), strict=strict and not cut_short)
+    return _build(cfg, p.resolve(), strict=strict)
 
 
 def scene_from_mapping(
@@ -331,6 +383,7 @@ def scene_from_mapping(
 ) -> Scene:
     """Build a scene from an in-memory mapping (relative paths: ``source``'s folder, then the repo)."""
     cfg = load_config(SceneConfig, apply_overrides(dict(data), overrides))
+    _check_keyframes(cfg, str(source) if source is not None else "scene", strict=False)
     return _build(cfg, source)
 
 
@@ -394,6 +447,12 @@ def render_scene(
 
     sd = SceneDir(out_dir)
     frame_range = list(scene.frames if frames is None else frames)
+    outside = [f for f in frame_range if not 0 <= f < scene.config.n_frames]
+    if outside:
+        raise ValueError(
+            f"frames {outside[:5]} are outside the scene, which has frames 0…"
+            f"{scene.config.n_frames - 1}; ask for frames in that range"
+        )
     fingerprint = scene.fingerprint()
     same = sd.truth_fingerprint() == fingerprint
     stale: list[int] = []
@@ -405,6 +464,15 @@ def render_scene(
             )
         if sd.calibration_yaml.is_file():
             stale = sorted(set(sd.frames(scene.rig.names[0])) - set(frame_range))
+    cams = scene.rig.names
+    todo = [f for f in frame_range if overwrite or not sd.is_frame_done(f, cams, depth=depth)]
+    # everything that can fail on the scene's values fails here, before anything is written
+    pose = scene.pose(frame_range) if frame_range else None
+    if pose is not None and not all(
+        torch.isfinite(t).all() for t in (pose.elbow_mm, pose.wrist_mm, pose.hand_mm)
+    ):
+        raise ValueError(f"{scene.config.name}: the motion gives non-finite joint positions")
+    first = scene.render_frame(todo[0]) if todo else None
     own = (
         keep_scene_file is not None
         and sd.scene_yaml.is_file()
@@ -416,10 +484,9 @@ def render_scene(
     cfg = scene.config
     if not same:  # start this scene's truth (so an interrupted run resumes without overwrite)
         sd.write_truth([], fps=cfg.fps, merge=False, scene_fingerprint=fingerprint)
-    cams = scene.rig.names
-    todo = [f for f in frame_range if overwrite or not sd.is_frame_done(f, cams, depth=depth)]
     for f in todo:
-        sd.write_frame(f, scene.render_frame(f), depth=depth, png_compression=cfg.png_compression)
+        views = first if f == todo[0] and first is not None else scene.render_frame(f)
+        sd.write_frame(f, views, depth=depth, png_compression=cfg.png_compression)
         if on_frame is not None:
             on_frame(f)
     sd.write_truth(scene.truth(frame_range), fps=cfg.fps, merge=True, scene_fingerprint=fingerprint)

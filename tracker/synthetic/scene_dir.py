@@ -39,9 +39,9 @@ from typing import Any
 
 import cv2
 import numpy as np
-from armtrack.tracker.sensing.cameras import CalibrationError, Rig, read_calibration
 
 from armtrack.fileio import atomic_write
+from armtrack.tracker.sensing.cameras import CalibrationError, Rig, read_calibration
 
 __all__ = [
     "DEPTH_SCALE_PER_MM",

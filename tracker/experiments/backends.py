@@ -1,0 +1,185 @@
+"""Where batch tasks run: a local pool of worker processes, or Ray tasks.
+
+Both backends take the same task function (:func:`armtrack.tracker.experiments.batch.execute_task`)
+and return ``concurrent.futures.Future`` objects, so the scheduler does not care which runs it.
+
+Local workers never outlive the batch: each one asks the kernel to kill it when its parent dies
+(``prctl(PR_SET_PDEATHSIG)`` on Linux) and also watches its parent's pid from a thread (every
+platform), and :meth:`LocalBackend.close` with ``cancel`` terminates the workers instead of
+letting them finish. Workers ignore Ctrl-C: the batch process stops them itself.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import ctypes.util
+import logging
+import os
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable
+from concurrent.futures import Future
+from pathlib import Path
+from typing import Any
+
+from armtrack.errors import ArmtrackError
+from armtrack.threads import THREAD_ENV
+from armtrack.tracker.experiments.experiment import Task
+
+__all__ = ["BACKENDS", "BatchError", "LocalBackend", "RayBackend", "die_with_parent", "init_worker"]
+
+log = logging.getLogger(__name__)
+
+BACKENDS = ("local", "ray")
+
+#: ``prctl`` option: the signal this process gets when its parent (thread) exits (linux/prctl.h).
+PR_SET_PDEATHSIG = 1
+#: Seconds between the parent checks of the watcher thread.
+PARENT_POLL_S = 0.5
+
+TaskFn = Callable[[dict[str, Any], str, int, int], dict[str, Any]]
+
+
+class BatchError(ArmtrackError, RuntimeError):
+    """A batch that cannot start (RUNS folder locked or unusable, Ray missing or unreachable)."""
+
+
+def _watch_parent(parent_pid: int) -> None:
+    while True:
+        time.sleep(PARENT_POLL_S)
+        if os.getppid() != parent_pid:  # re-parented: the batch process is gone
+            os._exit(1)
+
+
+def die_with_parent(parent_pid: int) -> None:
+    """Make this process exit as soon as process ``parent_pid`` (its parent) dies.
+
+    Linux: the kernel sends SIGKILL at the parent's death (``PR_SET_PDEATHSIG``); everywhere, a
+    daemon thread polls ``os.getppid()`` as a fallback. Exits at once when the parent is already
+    gone.
+    """
+    if sys.platform.startswith("linux"):
+        with contextlib.suppress(OSError, AttributeError):
+            libc = ctypes.CDLL(ctypes.util.find_library("c") or None, use_errno=True)
+            libc.prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
+    if os.getppid() != parent_pid:  # died before the request above was in place
+        os._exit(1)
+    threading.Thread(
+        target=_watch_parent, args=(parent_pid,), name="armtrack-parent-watch", daemon=True
+    ).start()
+
+
+def init_worker(threads: int, parent_pid: int) -> None:
+    """Process-pool initializer: cap the threads before torch / OpenCV start their pools, tie the
+    worker's life to the batch process, and leave Ctrl-C to the batch process."""
+    for k in THREAD_ENV:
+        os.environ[k] = str(threads)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    die_with_parent(parent_pid)
+
+
+class LocalBackend:
+    """A pool of spawned worker processes (``concurrent.futures``)."""
+
+    name = "local"
+    crash_kills_all = True  # a dead worker breaks the whole pool
+
+    def __init__(self, workers: int, threads: int, fn: TaskFn) -> None:
+        self.workers, self.threads, self._fn = workers, threads, fn
+        self._pool = self._new_pool()
+
+    def _new_pool(self) -> Any:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        return ProcessPoolExecutor(
+            max_workers=self.workers,
+            mp_context=multiprocessing.get_context("spawn"),
+            initializer=init_worker,
+            initargs=(self.threads, os.getpid()),
+        )
+
+    def submit(self, task: Task, runs: Path, attempt: int) -> Future:
+        return self._pool.submit(self._fn, task.to_dict(), str(runs), self.threads, attempt)
+
+    def is_crash(self, err: BaseException) -> bool:
+        from concurrent.futures.process import BrokenProcessPool
+
+        if isinstance(err, BrokenProcessPool):
+            self._pool.shutdown(wait=False, cancel_futures=True)
+            self._pool = self._new_pool()
+            return True
+        return False
+
+    def worker_pids(self) -> list[int]:
+        """Pids of the live worker processes."""
+        procs = getattr(self._pool, "_processes", None) or {}
+        return [p.pid for p in list(procs.values()) if p.is_alive()]
+
+    def close(self, cancel: bool = False) -> None:
+        """Wait for the pool to finish, or (``cancel``) drop what has not started and terminate
+        the workers (their partial folders are removed by the next run)."""
+        if not cancel:
+            self._pool.shutdown(wait=True)
+            return
+        procs = list((getattr(self._pool, "_processes", None) or {}).values())
+        self._pool.shutdown(wait=False, cancel_futures=True)
+        for p in procs:
+            with contextlib.suppress(OSError, ValueError):
+                p.terminate()
+        deadline = time.monotonic() + 5.0
+        for p in procs:
+            with contextlib.suppress(OSError, ValueError, AssertionError):
+                p.join(max(0.0, deadline - time.monotonic()))
+                if p.is_alive():
+                    p.kill()
+                    p.join(1.0)
+
+
+class RayBackend:
+    """Ray tasks (``num_cpus=threads`` each) on a cluster, or on a local one started here."""
+
+    name = "ray"
+    crash_kills_all = False
+
+    def __init__(self, workers: int, threads: int, address: str | None, fn: TaskFn) -> None:
+        try:
+            import ray
+        except ImportError:
+            raise BatchError(
+                "--backend ray needs the 'ray' package (pip install 'ray==2.61.0')"
+            ) from None
+        self.threads = threads
+        env = {k: str(threads) for k in THREAD_ENV}
+        kwargs: dict[str, Any] = {
+            "include_dashboard": False,
+            "log_to_driver": False,
+            "runtime_env": {"env_vars": env},
+            "ignore_reinit_error": True,
+        }
+        if address is None:
+            kwargs["num_cpus"] = workers * threads
+        try:
+            ray.init(address=address, **kwargs)
+        except (ConnectionError, RuntimeError, ValueError) as err:
+            raise BatchError(
+                f"cannot connect to the Ray cluster at {address!r}: {err}; start one with "
+                "'ray start --head' or omit --address for a local one"
+            ) from None
+        self._ray = ray
+        self._remote = ray.remote(num_cpus=threads, max_retries=0)(fn)
+        self.workers = max(1, int(ray.cluster_resources().get("CPU", workers)) // threads)
+
+    def submit(self, task: Task, runs: Path, attempt: int) -> Future:
+        ref = self._remote.remote(task.to_dict(), str(runs), self.threads, attempt)
+        return ref.future()
+
+    def is_crash(self, err: BaseException) -> bool:
+        exc = self._ray.exceptions
+        return isinstance(err, exc.WorkerCrashedError | exc.NodeDiedError | exc.RayTaskError)
+
+    def close(self, cancel: bool = False) -> None:
+        self._ray.shutdown()
