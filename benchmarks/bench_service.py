@@ -16,7 +16,7 @@ happens), then, with an httpx client (``TCP_NODELAY`` on):
 * Tracking the bundled ``sample_scenes/inverted_arm``: ``--frames`` frame-sets (4 PNGs each, the
   files' bytes as a camera client would send them) posted as multipart to one session, against
   the same steps in-process (PNG decode + :func:`armtrack.tracker.sensing.pointcloud.frame_point_cloud` + one
-  :class:`armtrack.tracker.fitting.sequence.SequenceTracker` warm-started from the scene's truth at the first frame,
+  :func:`armtrack.tracker.stages.make_tracker` warm-started from the scene's truth at the first frame,
   same frames, same torso poses). Rounds alternate service / in-process (``--rounds``, best
   round kept); the **overhead ratio** is service time / in-process time over the frames (target
   ≤ 1.20). The poses of both must agree.
@@ -166,6 +166,7 @@ def time_requests(fn, count: int, budget_s: float) -> list[float]:  # type: igno
 
 def bench_limits(client, model, args) -> list[dict]:  # type: ignore[no-untyped-def]
     import torch
+
     from armtrack.limits.rotations import random_quaternion
 
     g = torch.Generator().manual_seed(0)
@@ -261,9 +262,11 @@ def bench_limits(client, model, args) -> list[dict]:  # type: ignore[no-untyped-
 
 def bench_tracking(client, model, args) -> dict:  # type: ignore[no-untyped-def]
     import cv2
+
     from armtrack.tracker.fitting.body import ArmBody
-    from armtrack.tracker.fitting.sequence import SequenceTracker, TrackConfig
+    from armtrack.tracker.fitting.sequence import TrackConfig
     from armtrack.tracker.sensing.pointcloud import frame_point_cloud
+    from armtrack.tracker.stages import make_tracker
     from armtrack.tracker.synthetic.scene_dir import SceneDir
 
     sd = SceneDir(SCENE)
@@ -312,7 +315,7 @@ def bench_tracking(client, model, args) -> dict:  # type: ignore[no-untyped-def]
     parts: list[dict[str, float]] = []
 
     def in_process_round() -> tuple[list[float], list[dict]]:
-        tr = SequenceTracker(ArmBody(), cfg.fit, model, viewpoints_mm=viewpoints, truth_init=init)
+        tr = make_tracker(ArmBody(), cfg.fit, model, viewpoints_mm=viewpoints, truth_init=init)
         times, poses = [], []
         parts.clear()
         for f in frames:
@@ -388,10 +391,11 @@ def main() -> None:
     import cv2
     import httpx
     import torch
-    from armtrack.limits.model import JointLimitModel
+
+    from armtrack.tracker.stages import load_limits_model
 
     path = model_path(args.model)
-    model = JointLimitModel.load(path)
+    model = load_limits_model(path)
     torch.set_num_threads(args.threads)
     cv2.setNumThreads(args.threads)
     ident = torch.zeros(50_000, 4, dtype=torch.float64)

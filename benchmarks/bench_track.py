@@ -33,17 +33,16 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from armtrack.tracker.fitting.arm_fit import FitConfig  # noqa: E402
-from armtrack.tracker.fitting.sequence import sequence_metrics, track_clouds  # noqa: E402
-
 from armtrack.config import config_to_dict, load_config  # noqa: E402
 from armtrack.fileio import atomic_write  # noqa: E402
+from armtrack.tracker.fitting.arm_fit import FitConfig  # noqa: E402
+from armtrack.tracker.fitting.fit_config import PRIOR_MODES  # noqa: E402
+from armtrack.tracker.fitting.sequence import sequence_metrics, track_clouds  # noqa: E402
 
 SCENES = {
     "inverted_arm": REPO / "sample_scenes" / "inverted_arm",
     **{n: REPO / "results" / "scenes" / n for n in ("circumduction", "reach", "wave")},
 }
-PRIORS = ("none", "elbow", "shoulder", "both")
 KEYS = (
     "inverted_fraction",
     "twist_error_deg_median",
@@ -62,7 +61,9 @@ def default_model(path: Path):  # type: ignore[no-untyped-def]
     if not path.is_file():
         d = write_synthetic_subject(path.parent / "bench_track_subject")
         JointLimitModel.fit_markers(read_markers_csv(d / "trials.csv").markers).save(path)
-    return JointLimitModel.load(path, side="right")
+    from armtrack.tracker.stages import load_limits_model
+
+    return load_limits_model(path)
 
 
 def scene_clouds(root: Path) -> tuple[list[tuple[int, np.ndarray]], object, np.ndarray]:
@@ -133,7 +134,7 @@ def main() -> None:
         clouds, truth, vp = scene_clouds(root)
         best: dict[str, dict] = {}
         for _ in range(args.repeat):
-            for prior in PRIORS:
+            for prior in PRIOR_MODES:
                 m, wall, cpu, iters = run_once(clouds, truth, vp, model, prior)
                 row = best.get(prior)
                 if row is None or wall < row["fit_time_s"]:
@@ -157,7 +158,7 @@ def main() -> None:
         print(f"\n{name} ({len(clouds)} frames, best of {args.repeat})")
         head = f"{'prior':9s} {'inv%':>5s} {'twist°':>7s} {'tw°≥30':>7s} {'elbow':>6s} {'wrist':>6s} {'fps':>6s} {'ms/it':>6s} {'iters':>6s}"
         print(head)
-        for prior in PRIORS:
+        for prior in PRIOR_MODES:
             r = best[prior]
             print(
                 f"{prior:9s} {100 * r['inverted_fraction']:5.0f} {r['twist_error_deg_median']:7.1f} "

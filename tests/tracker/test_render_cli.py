@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from armtrack.tracker.synthetic.scene import load_scene
-from armtrack.tracker.synthetic.scene_dir import SceneDir
 from typer.testing import CliRunner
 
 from armtrack.cli import app
+from armtrack.tracker.synthetic.scene import load_scene
+from armtrack.tracker.synthetic.scene_dir import SceneDir
 
 SCENE = """\
 name: cli_test

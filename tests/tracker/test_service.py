@@ -27,12 +27,12 @@ import pytest
 import torch
 import uvicorn
 import yaml
+
+from armtrack.config import load_config
 from armtrack.limits.rotations import quaternion_to_matrix, random_quaternion
 from armtrack.limits.synth import compose_swing_twist
 from armtrack.tracker.fitting.body import ArmBody
 from armtrack.tracker.fitting.sequence import SequenceTracker, TrackConfig, synthetic_arm_cloud
-
-from armtrack.config import load_config
 
 from .test_fit import T_SCENE, limits_model_path, model_cache_dir
 
@@ -131,6 +131,10 @@ def test_healthz_and_openapi(client: httpx.Client) -> None:
     assert "T_world_thorax" in schemas["SessionCreate"]["required"]
     frames = doc["paths"]["/v1/sessions/{session_id}/frames"]["post"]["requestBody"]["content"]
     assert "multipart/form-data" in frames and "points" in schemas["FramePointsRequest"]["required"]
+    # the frame number is required, and the schema says why (issue 16, item 8)
+    for k in ("FramePointsRequest", "FrameImagesRequest"):
+        assert "frame" in schemas[k]["required"], k
+        assert "any order" in schemas[k]["properties"]["frame"]["description"]
     assert "swagger" in client.get("/docs").text.lower()
     refs = _refs(doc)
     assert refs and all(r.startswith("#/components/schemas/") for r in refs)
@@ -382,8 +386,8 @@ def test_session_of_point_clouds_warm_starts(client: httpx.Client, model) -> Non
     assert s["limits"] == "quick" and s["prior"] == "both" and s["cameras"] == []
     assert s["config"]["fit"]["max_iter"] == 10
     poses = []
-    for c in clouds:
-        r = client.post(f"/v1/sessions/{s['id']}/frames", json={"points": c.tolist()})
+    for i, c in enumerate(clouds):
+        r = client.post(f"/v1/sessions/{s['id']}/frames", json={"points": c.tolist(), "frame": i})
         assert r.status_code == 200, r.text
         assert r.json()["cloud_points"] == len(c)
         poses.append(r.json()["pose"])
@@ -418,8 +422,10 @@ def test_session_without_limits_and_initial_pose(client: httpx.Client, model) ->
     )
     assert s["limits"] is None and s["prior"] == "none"
     poses = [
-        client.post(f"/v1/sessions/{s['id']}/frames", json={"points": c.tolist()}).json()["pose"]
-        for c in clouds
+        client.post(
+            f"/v1/sessions/{s['id']}/frames", json={"points": c.tolist(), "frame": i}
+        ).json()["pose"]
+        for i, c in enumerate(clouds)
     ]
     assert [p["init"] for p in poses] == ["truth", "warm"]
     assert poses[0]["limit_field"] is None  # NaN without a model → null
@@ -472,10 +478,10 @@ def test_session_of_image_frame_sets(client: httpx.Client, model, scene) -> None
     assert cams == ["cam0", "cam1", "cam2", "cam3"]
     imgs = [sd.read_images(f, cams) for f in (0, 1)]
     files = {c: (f"{c}.png", _png(imgs[0][c]), "image/png") for c in cams}
-    r0 = client.post(f"/v1/sessions/{s['id']}/frames", files=files)
+    r0 = client.post(f"/v1/sessions/{s['id']}/frames", files=files, data={"frame": "0"})
     assert r0.status_code == 200, r0.text
     b64 = {c: base64.b64encode(_png(imgs[1][c])).decode() for c in cams}
-    r1 = client.post(f"/v1/sessions/{s['id']}/frames", json={"images": b64})
+    r1 = client.post(f"/v1/sessions/{s['id']}/frames", json={"images": b64, "frame": 1})
     assert r1.status_code == 200, r1.text
     got = [r0.json(), r1.json()]
     assert [g["pose"]["init"] for g in got] == ["truth", "warm"]
@@ -513,16 +519,16 @@ def test_bad_image_frame_sets_leave_the_session_alone(client: httpx.Client, scen
         ({**good, "cam1": ("cam1.png", b"not an image", "image/png")}, "not a decodable image"),
     ]
     for files, needle in cases:
-        r = client.post(url, files=files)
+        r = client.post(url, files=files, data={"frame": "0"})
         assert r.status_code == 422 and needle in _detail(r), r.text
     r = client.post(url, files=good, data={"frame": "x"})
     assert r.status_code == 422 and "frame" in _detail(r)
-    r = client.post(url, json={"images": {c: "***" for c in s["cameras"]}})
+    r = client.post(url, json={"images": {c: "***" for c in s["cameras"]}, "frame": 0})
     assert r.status_code == 422 and "base64" in _detail(r)
     info = client.get(f"/v1/sessions/{s['id']}").json()
     assert info["frames"] == 0 and info["last_pose"] is None
     plain = _new_session(client)
-    r = client.post(f"/v1/sessions/{plain['id']}/frames", files=good)
+    r = client.post(f"/v1/sessions/{plain['id']}/frames", files=good, data={"frame": "0"})
     assert r.status_code == 422 and "without a calibration" in _detail(r)
     for sid in (s["id"], plain["id"]):
         client.delete(f"/v1/sessions/{sid}")
@@ -571,7 +577,8 @@ def test_bad_frame_requests(client: httpx.Client) -> None:
         ({"json": {"points": [], "images": {}}}, 422, "exactly one"),
         ({"json": {"points": [], "frame": -1}}, 422, "non-negative"),
         ({"json": {"points": [], "frame": 1.5}}, 422, "non-negative"),
-        ({"json": {"points": [], "T_world_thorax": [[1]]}}, 422, "T_world_thorax"),
+        ({"json": {"points": [], "frame": 0, "T_world_thorax": [[1]]}}, 422, "T_world_thorax"),
+        ({"json": {"points": cloud.tolist()}}, 422, "frame: required"),
         ({"json": {"points": [], "colour": 1}}, 422, "unknown keys"),
         ({"content": b"{points", "headers": {"content-type": "application/json"}}, 400, "JSON"),
         ({"content": b"x", "headers": {"content-type": "text/plain"}}, 415, "text/plain"),
@@ -579,11 +586,11 @@ def test_bad_frame_requests(client: httpx.Client) -> None:
     for kw, status, needle in cases:
         r = client.post(url, **kw)
         assert r.status_code == status and needle in _detail(r), (kw, r.text)
-    r = client.post("/v1/sessions/nope/frames", json={"points": cloud.tolist()})
+    r = client.post("/v1/sessions/nope/frames", json={"points": cloud.tolist(), "frame": 0})
     assert r.status_code == 404 and "'nope'" in _detail(r)
     assert client.delete("/v1/sessions/nope").status_code == 404
     assert client.get("/v1/sessions/nope").status_code == 404
-    r = client.post(url, json={"points": cloud.tolist()})
+    r = client.post(url, json={"points": cloud.tolist(), "frame": 0})
     assert r.status_code == 200 and r.json()["frame"] == 0, "bad requests changed nothing"
     client.delete(f"/v1/sessions/{s['id']}")
 
@@ -596,8 +603,10 @@ def test_two_sessions_at_once(client: httpx.Client, base_url: str, model) -> Non
     def run(key: str) -> list[dict]:
         with httpx.Client(base_url=base_url, timeout=60) as c:
             return [
-                c.post(f"/v1/sessions/{ids[key]}/frames", json={"points": p.tolist()}).json()
-                for p in runs[key]
+                c.post(
+                    f"/v1/sessions/{ids[key]}/frames", json={"points": p.tolist(), "frame": i}
+                ).json()
+                for i, p in enumerate(runs[key])
             ]
 
     with ThreadPoolExecutor(2) as pool:
@@ -625,16 +634,46 @@ def test_frames_of_one_session_are_fitted_one_at_a_time(
     clouds = _clouds(2, seed=40)
     sid = _new_session(client, config=["fit.max_iter=4"])["id"]
 
-    def post(c: np.ndarray) -> dict:
+    def post(i: int) -> httpx.Response:
         with httpx.Client(base_url=base_url, timeout=60) as cl:
-            return cl.post(f"/v1/sessions/{sid}/frames", json={"points": c.tolist()}).json()
+            return cl.post(
+                f"/v1/sessions/{sid}/frames", json={"points": clouds[i].tolist(), "frame": i}
+            )
 
     with ThreadPoolExecutor(2) as pool:
-        results = list(pool.map(post, clouds))
-    by_frame = sorted((r["frame"], r["pose"]["init"]) for r in results)
-    assert by_frame == [(0, "search"), (1, "warm")], "the second frame waited for the first"
-    assert client.get(f"/v1/sessions/{sid}").json()["frames"] == 2
+        responses = list(pool.map(post, [0, 1]))
+    ok = [r.json() for r in responses if r.status_code == 200]
+    assert all(r.status_code == 409 for r in responses if r.status_code != 200), responses
+    # each answer is its own frame's cloud, whichever request reached the session first
+    for r in ok:
+        assert r["cloud_points"] == len(clouds[r["frame"]])
+    if len(ok) == 2:  # frame 0 first: the second one waited for it and warm-started from it
+        assert [(r["frame"], r["pose"]["init"]) for r in ok] == [(0, "search"), (1, "warm")]
+    assert client.get(f"/v1/sessions/{sid}").json()["frames"] == len(ok)
     client.delete(f"/v1/sessions/{sid}")
+
+
+def test_frames_without_a_number_are_refused(client: httpx.Client, scene) -> None:  # type: ignore[no-untyped-def]
+    """Issue 16 item 8: frames posted concurrently without ``frame`` were numbered by arrival
+    (frame 1's images fitted as frame 0); the number is now required, and kept as given."""
+    clouds = _clouds(2, seed=41)
+    sid = _new_session(client, config=["fit.max_iter=4"])["id"]
+    url = f"/v1/sessions/{sid}/frames"
+    r = client.post(url, json={"points": clouds[0].tolist()})
+    assert r.status_code == 422 and _detail(r).startswith("frame: required"), r.text
+    sd = scene[0]
+    s = _scene_session(client, scene)
+    imgs = sd.read_images(0, s["cameras"])
+    files = {c: (f"{c}.png", _png(imgs[c]), "image/png") for c in s["cameras"]}
+    r = client.post(f"/v1/sessions/{s['id']}/frames", files=files)
+    assert r.status_code == 422 and "frame: required" in _detail(r), r.text
+    # a late frame is refused, not renumbered
+    assert client.post(url, json={"points": clouds[1].tolist(), "frame": 1}).json()["frame"] == 1
+    r = client.post(url, json={"points": clouds[0].tolist(), "frame": 0})
+    assert r.status_code == 409 and "increasing" in _detail(r)
+    assert client.get(url.rsplit("/", 1)[0]).json()["frames"] == 1
+    for i in (sid, s["id"]):
+        client.delete(f"/v1/sessions/{i}")
 
 
 def test_malformed_multipart_is_a_4xx(client: httpx.Client) -> None:
@@ -657,7 +696,7 @@ def test_a_fit_that_raises_leaves_the_session_usable(
     s = _new_session(client)
     other = _new_session(client)
     url = f"/v1/sessions/{s['id']}/frames"
-    assert client.post(url, json={"points": clouds[0].tolist()}).status_code == 200
+    assert client.post(url, json={"points": clouds[0].tolist(), "frame": 0}).status_code == 200
     before = client.get(f"/v1/sessions/{s['id']}").json()
 
     def boom(*args: object, **kwargs: object) -> None:
@@ -666,22 +705,46 @@ def test_a_fit_that_raises_leaves_the_session_usable(
     from armtrack.tracker.fitting import sequence
 
     monkeypatch.setattr(sequence, "fit_arm", boom)
-    r = client.post(url, json={"points": clouds[1].tolist()})
+    r = client.post(url, json={"points": clouds[1].tolist(), "frame": 1})
     assert r.status_code == 500
     msg = _detail(r)
     assert "FloatingPointError: injected failure" in msg and "unchanged" in msg
     assert client.get(f"/v1/sessions/{s['id']}").json() == before
     monkeypatch.undo()
-    poses = [client.post(url, json={"points": c.tolist()}).json()["pose"] for c in clouds[1:]]
+    poses = [
+        client.post(url, json={"points": clouds[i].tolist(), "frame": i}).json()["pose"]
+        for i in (1, 2)
+    ]
     assert [p["frame"] for p in poses] == [1, 2] and [p["init"] for p in poses] == ["warm"] * 2
     want = _in_process(model, s["config"], clouds)
     for got, w in zip(poses, want[1:], strict=True):
         _same_pose(got, w)
     # the other session never noticed
-    r = client.post(f"/v1/sessions/{other['id']}/frames", json={"points": clouds[0].tolist()})
+    r = client.post(
+        f"/v1/sessions/{other['id']}/frames", json={"points": clouds[0].tolist(), "frame": 0}
+    )
     assert r.status_code == 200 and r.json()["pose"]["init"] == "search"
     for sid in (s["id"], other["id"]):
         client.delete(f"/v1/sessions/{sid}")
+
+
+def test_a_session_refuses_a_lab_frame_model(model) -> None:  # type: ignore[no-untyped-def]
+    """Issue 16 item 1: a lab-frame model was accepted and tracked 100% inverted."""
+    import copy
+
+    from armtrack.tracker.service import ServiceError
+    from armtrack.tracker.service.schemas import SessionCreate
+    from armtrack.tracker.service.sessions import build_session
+
+    lab = copy.copy(model)
+    lab.reference = "lab"
+    req = SessionCreate(T_world_thorax=np.eye(4).tolist())
+    with pytest.raises(ServiceError) as err:
+        build_session(req, set(), {"lab": lab}, TrackConfig())
+    assert err.value.status == 422
+    assert "model 'lab'" in err.value.message and "ISB thorax frame" in err.value.message
+    assert "IJ, PX, C7, T8" in err.value.message
+    assert build_session(req, set(), {"ok": model}, TrackConfig()).limits_name == "ok"
 
 
 def test_session_store_limit() -> None:

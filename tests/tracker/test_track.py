@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+
 from armtrack.limits.synth import compose_swing_twist
 from armtrack.tracker.fitting.arm_fit import FitConfig
 from armtrack.tracker.fitting.body import ArmBody
@@ -278,7 +279,7 @@ def test_a_failing_fit_does_not_stop_the_sequence(model, monkeypatch: pytest.Mon
 
 
 def test_demo_tracking_part_writes_the_comparison(model_path: Path, tmp_path: Path) -> None:
-    from armtrack.tracker.cli.demo import run_track_demo
+    from armtrack.tracker.stages import run_track_demo
 
     res = run_track_demo(tmp_path, model_path, quick=True)
     m = json.loads((tmp_path / "metrics.json").read_text())

@@ -19,9 +19,9 @@ from typing import Annotated, Any
 
 import typer
 
-__all__ = ["batch", "register", "report"]
+__all__ = ["batch", "plan_settings", "register", "report"]
 
-DEFAULT_EXPERIMENT = Path("configs/experiments/limits_ablation.yaml")
+DEFAULT_EXPERIMENT = "experiments/limits_ablation.yaml"
 
 
 def _build_report(runs_dir: Path, baseline: str | None) -> list[Path]:
@@ -68,37 +68,36 @@ def batch(
     ] = False,
 ) -> None:
     """Run every (scene, setting) pair of an experiment; resumable; summary and report."""
-    from armtrack.tracker.experiments.batch import BACKENDS, BatchError, run_batch, task_state
-    from armtrack.tracker.experiments.experiment import load_experiment, plan_experiment
-    from rich.console import Console
     from rich.table import Table
     from tqdm import tqdm
 
-    from armtrack.config import ConfigError
-    from armtrack.resources import default_path
+    from armtrack.cli_support import fail, stderr, user_errors
+    from armtrack.resources import config_file, default_path
 
-    path = experiment if experiment is not None else default_path(str(DEFAULT_EXPERIMENT))
-    if backend not in BACKENDS:
-        typer.echo(f"error: --backend: expected local or ray, got {backend!r}", err=True)
-        raise typer.Exit(2)
-    if address is not None and backend != "ray":
-        typer.echo("error: --address is for --backend ray", err=True)
-        raise typer.Exit(2)
-    for name, v, lo in (("--workers", workers, 1), ("--threads-per-task", threads_per_task, 1)):
-        if v is not None and v < lo:
-            typer.echo(f"error: {name}: expected at least {lo}, got {v}", err=True)
-            raise typer.Exit(2)
-    if retry < 0:
-        typer.echo(f"error: --retry: expected 0 or more, got {retry}", err=True)
-        raise typer.Exit(2)
-    try:
+    with user_errors():
+        from armtrack.tracker.experiments.batch import (
+            BACKENDS,
+            BatchError,
+            BatchInterrupted,
+            run_batch,
+            task_state,
+        )
+        from armtrack.tracker.experiments.experiment import load_experiment, plan_experiment
+
+        if backend not in BACKENDS:
+            fail(f"--backend: expected local or ray, got {backend!r}")
+        if address is not None and backend != "ray":
+            fail("--address is for --backend ray")
+        for name, v in (("--workers", workers), ("--threads-per-task", threads_per_task)):
+            if v is not None and v < 1:
+                fail(f"{name}: expected at least 1, got {v}")
+        if retry < 0:
+            fail(f"--retry: expected 0 or more, got {retry}")
+        path = experiment if experiment is not None else config_file(DEFAULT_EXPERIMENT)
         exp = load_experiment(path)
         plan = plan_experiment(exp, path)
-    except ConfigError as err:
-        typer.echo(f"error: {err}", err=True)
-        raise typer.Exit(2) from None
     runs = out if out is not None else default_path("results/batch") / exp.name
-    console = Console(stderr=True)
+    console = stderr()
     kinds: dict[str, dict[str, int]] = {}
     for t in plan.tasks:
         k = kinds.setdefault(t.kind, {"done": 0, "failed": 0, "pending": 0})
@@ -142,18 +141,17 @@ def batch(
         )
     except BatchError as err:
         bar.close()
-        typer.echo(f"error: {err}", err=True)
-        raise typer.Exit(2) from None
-    except KeyboardInterrupt:
+        fail(str(err))
+    except KeyboardInterrupt as err:  # Ctrl-C (exit 130) or SIGTERM (BatchInterrupted, 143)
         bar.close()
         typer.echo(
             f"\ninterrupted: finished tasks are kept in {runs}; run the same command to resume",
             err=True,
         )
-        raise typer.Exit(130) from None
+        raise typer.Exit(143 if isinstance(err, BatchInterrupted) else 130) from None
     bar.close()
     for task_id, err in result.failures:
-        console.print(f"[red]failed[/red] {task_id}: {err}")
+        console.print(f"failed {task_id}: {err}", style="red", markup=False)
     report_files: list[Path] = []
     if not no_report:
         report_files = _build_report(runs, None)
@@ -178,23 +176,39 @@ def report(
     ] = None,
 ) -> None:
     """Rebuild RUNS/summary.csv, timings.csv and the report from the run folders."""
-    from armtrack.tracker.experiments.batch import BatchError, read_plan, write_summary
+    from armtrack.cli_support import fail, user_errors
 
-    try:
-        plan = read_plan(runs_dir)
-    except BatchError as err:
-        typer.echo(f"error: {err}", err=True)
-        raise typer.Exit(2) from None
-    summary = write_summary(plan, runs_dir)
-    typer.echo(f"summary: {summary}")
-    try:
+    with user_errors():
+        from armtrack.tracker.experiments.batch import BatchError, read_plan, write_summary
+
+        try:
+            plan = read_plan(runs_dir)
+        except BatchError as err:
+            fail(str(err))
+        if baseline is not None:
+            settings = plan_settings(plan)
+            if baseline not in settings:
+                fail(
+                    f"--baseline {baseline!r}: no such setting in {runs_dir}; the settings are "
+                    f"{', '.join(settings) or 'none'}"
+                )
+        summary = write_summary(plan, runs_dir)
+        typer.echo(f"summary: {summary}")
         files = _build_report(runs_dir, baseline)
-    except ValueError as err:
-        typer.echo(f"error: {err}", err=True)
-        raise typer.Exit(2) from None
     for p in files:
         if p.suffix in (".md", ".html"):
             typer.echo(f"report: {p}")
+
+
+def plan_settings(plan: dict[str, Any]) -> list[str]:
+    """The setting names of a ``RUNS/plan.json`` (its track tasks' ``setting`` labels), sorted."""
+    return sorted(
+        {
+            str(t.get("label", {}).get("setting"))
+            for t in plan.get("tasks", [])
+            if t.get("kind") == "track" and t.get("label", {}).get("setting") is not None
+        }
+    )
 
 
 def register(app: typer.Typer) -> None:

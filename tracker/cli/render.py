@@ -1,7 +1,8 @@
 """``armtrack render``: render a scene file into a scene folder (images, depth, labels, truth).
 
 Re-runs skip frames whose files are all present (unless ``--overwrite``); ``truth.json`` is
-rewritten at the end, merged with the frames already there.
+rewritten at the end, merged with the frames already there. The work is
+:func:`armtrack.tracker.stages.render_scene_file`.
 """
 
 from __future__ import annotations
@@ -11,24 +12,11 @@ from typing import Annotated
 
 import typer
 
-__all__ = ["parse_frames", "register", "render"]
+from armtrack.cli_support import ThreadsOption
 
-DEFAULT_SCENE = Path("sample_scenes/inverted_arm/scene.yaml")
+__all__ = ["register", "render"]
 
-
-def parse_frames(spec: str | None, n_frames: int) -> range:
-    """``"A:B"`` (either end optional, B exclusive, clipped to the scene) or ``"A"`` → frames
-    (:func:`armtrack.tracker.experiments.experiment.parse_frame_range`).
-
-    Raises:
-        typer.BadParameter: not of the form ``A:B`` with integers, or an empty range.
-    """
-    from armtrack.tracker.experiments.experiment import parse_frame_range
-
-    try:
-        return parse_frame_range(spec, n_frames)
-    except ValueError as err:
-        raise typer.BadParameter(str(err)) from None
+DEFAULT_SCENE = "sample_scenes/inverted_arm/scene.yaml"
 
 
 def render(
@@ -61,50 +49,41 @@ def render(
             "--set", help="Override a scene field, KEY=VALUE (repeatable), e.g. noise_sigma=2."
         ),
     ] = None,
+    threads: ThreadsOption = None,
 ) -> None:
     """Render SCENE_FILE from every camera of its rig into a scene folder."""
-    from armtrack.tracker.synthetic.scene import load_scene, render_scene
-    from tqdm import tqdm
-
-    from armtrack.config import ConfigError
+    from armtrack.cli_support import apply_threads, stderr, user_errors
     from armtrack.resources import default_path
 
-    scene_file = scene_file if scene_file is not None else default_path(str(DEFAULT_SCENE))
+    scene_file = scene_file if scene_file is not None else default_path(DEFAULT_SCENE)
     overrides = list(set_ or []) + ([f"seed={seed}"] if seed is not None else [])
-    try:
-        scene = load_scene(scene_file, overrides)
-    except ConfigError as err:
-        typer.echo(f"error: {err}", err=True)
-        raise typer.Exit(2) from None
-    cfg = scene.config
-    out_dir = out if out is not None else Path("results") / "scenes" / cfg.name
-    frame_range = parse_frames(frames, cfg.n_frames)
-    bar = tqdm(total=len(frame_range), desc=f"render {cfg.name}", unit="frame", disable=None)
-    try:
-        result = render_scene(
-            scene,
-            out_dir,
-            frame_range,
-            overwrite=overwrite,
-            depth=not no_depth,
-            keep_scene_file=scene_file,
-            on_frame=lambda _: bar.update(1),
-        )
-    except ValueError as err:
-        bar.close()
-        typer.echo(f"error: {err}", err=True)
-        raise typer.Exit(2) from None
-    bar.close()
+    with user_errors():
+        from tqdm import tqdm
+
+        from armtrack.tracker.stages import render_scene_file
+
+        apply_threads(threads, opencv=True)
+        with tqdm(desc=f"render {scene_file}", unit="frame", disable=None) as bar:
+            scene, out_dir, result = render_scene_file(
+                scene_file,
+                out,
+                frames=frames,
+                overrides=overrides,
+                overwrite=overwrite,
+                depth=not no_depth,
+                on_frame=lambda _: bar.update(1),
+            )
     if result.stale:
-        typer.echo(
+        stderr().print(
             f"warning: frames {result.stale[0]}…{result.stale[-1]} in {out_dir} belong to the "
             "previous scene",
-            err=True,
+            markup=False,
         )
+    done = sorted((*result.rendered, *result.skipped))
+    span = f", frames {done[0]}…{done[-1]}" if done else ""
     typer.echo(
         f"{out_dir}: rendered {len(result.rendered)} frame(s), skipped {len(result.skipped)} "
-        f"already done, {len(scene.rig.names)} camera(s), frames {frame_range.start}…"
-        f"{frame_range.stop - 1}"
+        f"already done, {len(scene.rig.names)} camera(s){span}"
     )
 
 

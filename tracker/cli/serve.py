@@ -18,7 +18,7 @@ from typing import Annotated
 
 import typer
 
-__all__ = ["parse_limits_specs", "register", "serve"]
+__all__ = ["check_port", "parse_limits_specs", "register", "serve"]
 
 
 def parse_limits_specs(specs: list[str]) -> dict[str, Path]:
@@ -86,32 +86,18 @@ def serve(
     ] = "info",
 ) -> None:
     """Serve joint-limit queries and tracking sessions over HTTP (see /docs)."""
-    try:
+    from armtrack.cli_support import fail, stderr, user_errors
+
+    with user_errors():
         specs = parse_limits_specs(list(limits or []))
-    except ValueError as err:
-        typer.echo(f"error: {err}", err=True)
-        raise typer.Exit(2) from None
-    for name, path in specs.items():  # before the heavy imports: a typo fails at once
-        if not path.is_file():
-            typer.echo(
-                f"error: --limits {name}={path}: model file not found; fit one with "
-                "`armtrack limits fit`",
-                err=True,
-            )
-            raise typer.Exit(2)
-    import uvicorn
-    from armtrack.limits.model import ModelFileError
-    from armtrack.tracker.fitting.sequence import TrackConfig
-    from armtrack.tracker.service import create_app
+        for spec, path in zip(limits or [], specs.values(), strict=True):
+            if not path.is_file():  # before the heavy imports: a typo fails at once
+                fail(f"--limits {spec}: model file not found; fit one with `armtrack limits fit`")
+        check_port(host, port)
+        from armtrack.tracker.service import create_app
+        from armtrack.tracker.stages import track_config
 
-    from armtrack.config import ConfigError, load_config
-
-    try:
-        cfg = load_config(TrackConfig, config)
-    except ConfigError as err:
-        typer.echo(f"error: {err}", err=True)
-        raise typer.Exit(2) from None
-    try:
+        cfg = track_config(config)
         app = create_app(
             specs,
             cfg,
@@ -120,12 +106,37 @@ def serve(
             fit_workers=workers,
             threads=threads,
         )
-    except (ModelFileError, OSError, ValueError) as err:
-        typer.echo(f"error: {err}", err=True)
-        raise typer.Exit(2) from None
+    import uvicorn
+
     names = ", ".join(specs) or "none (sessions track without limits)"
-    typer.echo(f"armtrack serve: models {names}; http://{host}:{port}/docs", err=True)
+    stderr().print(f"armtrack serve: models {names}; http://{host}:{port}/docs", markup=False)
     uvicorn.run(app, host=host, port=port, log_level=log_level)
+
+
+def check_port(host: str, port: int) -> None:
+    """Raise :class:`armtrack.errors.InputError` when ``host:port`` cannot be listened on (in use,
+    or an address of another machine); port 0 (any free port) always passes."""
+    import socket
+
+    from armtrack.errors import InputError
+
+    if port == 0:
+        return
+    try:
+        infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)
+    except OSError as err:
+        raise InputError(f"--host {host}: not an address of this machine ({err})") from None
+    family, kind, proto, _, addr = infos[0]
+    with socket.socket(family, kind, proto) as sock:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as uvicorn binds
+        try:
+            sock.bind(addr)
+        except OSError as err:
+            reason = err.strerror or str(err)
+            raise InputError(
+                f"--port {port}: cannot listen on {host}:{port} ({reason}); stop the other "
+                "server or choose another --port"
+            ) from None
 
 
 def register(app: typer.Typer) -> None:

@@ -2,6 +2,7 @@
 
     armtrack track [SCENE_DIR] --limits MODEL.json | --no-limits [-o OUT] [--config FILE]
                    [--frames A:B] [--clouds DIR] [--prior both|shoulder|elbow|none] [--set K=V]
+                   [--threads N]
 
 Writes ``OUT/poses.json`` (per frame: shoulder quaternion (w, x, y, z), elbow flexion in degrees,
 shoulder / elbow / wrist in world mm, cost, limit field value, iterations, status),
@@ -10,7 +11,9 @@ the resolved ``OUT/track_config.yaml`` and the figures (``overlay_*.png``, ``vie
 ``errors.png``). Clouds are computed by stereo from the scene's images and cached under
 ``OUT/clouds/`` unless ``--clouds`` names a folder written by ``armtrack stereo``.
 ``--no-limits`` runs the same optimiser, data, initialisation and schedule with the shoulder prior
-and the elbow range off (``fit.prior=none``); ``--prior`` picks an ablation.
+and the elbow range off (``fit.prior=none``); ``--prior`` picks an ablation. The work is
+:func:`armtrack.tracker.stages.track_scene`; the model must be a right-shoulder model in the ISB
+thorax frame (:func:`armtrack.tracker.stages.check_limits_model`).
 """
 
 from __future__ import annotations
@@ -20,9 +23,11 @@ from typing import Annotated
 
 import typer
 
+from armtrack.cli_support import ThreadsOption
+
 __all__ = ["register", "track"]
 
-DEFAULT_SCENE_DIR = Path("sample_scenes/inverted_arm")
+DEFAULT_SCENE_DIR = "sample_scenes/inverted_arm"
 
 
 def track(
@@ -64,125 +69,82 @@ def track(
         list[str] | None,
         typer.Option("--set", help="Override a config field, KEY=VALUE, e.g. fit.max_iter=20."),
     ] = None,
+    threads: ThreadsOption = None,
 ) -> None:
     """Track the arm in a scene folder; write poses, metrics and figures."""
-    from armtrack.tracker.cli.render import parse_frames
-    from armtrack.tracker.fitting.sequence import TrackConfig, track_scene
-    from armtrack.tracker.synthetic.scene_dir import SceneDir, SceneDirError
-    from rich.console import Console
-    from rich.table import Table
-    from tqdm import tqdm
-
-    from armtrack.config import ConfigError, load_config
+    from armtrack.cli_support import apply_threads, fail, user_errors
     from armtrack.resources import default_path
 
     if (limits is None) == (not no_limits):
-        typer.echo("error: give exactly one of --limits MODEL.json or --no-limits", err=True)
-        raise typer.Exit(2)
-    root = scene_dir if scene_dir is not None else default_path(str(DEFAULT_SCENE_DIR))
-    overrides = list(set_ or [])
-    if no_limits:
-        overrides.append("fit.prior=none")
-    if prior is not None:
-        if prior not in ("both", "shoulder", "elbow", "none"):
-            typer.echo(
-                f"error: --prior: expected both, shoulder, elbow or none, got {prior!r}", err=True
+        fail("give exactly one of --limits MODEL.json or --no-limits")
+    with user_errors():
+        from armtrack.tracker import stages
+
+        if prior is None and no_limits:
+            prior = "none"
+        cfg = stages.track_config(config, list(set_ or []), prior=prior)
+        model = None if limits is None else stages.load_limits_model(limits)
+        stages.check_prior(cfg.fit.prior, model)
+        apply_threads(threads, opencv=True)
+        root = scene_dir if scene_dir is not None else default_path(DEFAULT_SCENE_DIR)
+        if out is None:
+            suffix = {"both": "", "none": "_nolimits"}.get(cfg.fit.prior, f"_{cfg.fit.prior}")
+            out = default_path("results/track") / f"{root.name}{suffix}"
+        run = _track_with_progress(root, out, cfg, model, frames, clouds, limits)
+    _print_run(run, root.name, cfg.fit.prior)
+
+
+def _track_with_progress(root, out, cfg, model, frames, clouds, limits):  # type: ignore[no-untyped-def]
+    from tqdm import tqdm
+
+    from armtrack.tracker.stages import track_scene
+
+    with tqdm(desc=f"track {root.name}", unit="frame", disable=None) as bar:
+
+        def on_frame(p: object) -> None:
+            bar.update(1)
+            bar.set_postfix_str(
+                f"{getattr(p, 'status', '')} flex {getattr(p, 'elbow_flexion_deg', 0):.0f}°"
             )
-            raise typer.Exit(2)
-        overrides.append(f"fit.prior={prior}")
-    try:
-        cfg = load_config(TrackConfig, config, overrides)
-    except ConfigError as err:
-        typer.echo(f"error: {err}", err=True)
-        raise typer.Exit(2) from None
-    model = None
-    if limits is not None:
-        from armtrack.limits.model import JointLimitModel, ModelFileError
 
-        try:
-            model = JointLimitModel.load(limits, side="right")
-        except (ModelFileError, OSError, ValueError) as err:
-            typer.echo(f"error: {limits}: {err}", err=True)
-            raise typer.Exit(2) from None
-    elif cfg.fit.prior in ("shoulder", "both"):
-        typer.echo(
-            f"error: fit.prior={cfg.fit.prior} needs --limits MODEL.json (or use --no-limits)",
-            err=True,
-        )
-        raise typer.Exit(2)
-    sd = SceneDir(root)
-    try:
-        rig = sd.rig()
-    except SceneDirError as err:
-        typer.echo(f"error: {err}", err=True)
-        raise typer.Exit(2) from None
-    available = sd.frames(rig.names[0])
-    if not available:
-        typer.echo(f"error: {root}: no images under images/{rig.names[0]}/", err=True)
-        raise typer.Exit(2)
-    selected = list(parse_frames(frames, max(available) + 1))
-    if out is None:
-        suffix = (
-            ""
-            if cfg.fit.prior == "both"
-            else f"_{'nolimits' if cfg.fit.prior == 'none' else cfg.fit.prior}"
-        )
-        out = default_path("results/track") / f"{root.name}{suffix}"
-    bar = tqdm(
-        total=len([f for f in selected if f in set(available)]),
-        desc=f"track {root.name}",
-        unit="frame",
-        disable=None,
-    )
-
-    def on_frame(p: object) -> None:
-        bar.update(1)
-        bar.set_postfix_str(
-            f"{getattr(p, 'status', '')} flex {getattr(p, 'elbow_flexion_deg', 0):.0f}°"
-        )
-
-    try:
-        run = track_scene(
+        return track_scene(
             root,
             out,
             cfg,
             model,
-            frames=selected,
+            frames=frames,
             clouds_dir=clouds,
             limits_path=None if limits is None else str(limits),
             on_frame=on_frame,
         )
-    except SceneDirError as err:
-        bar.close()
-        typer.echo(f"error: {err}", err=True)
-        raise typer.Exit(2) from None
-    bar.close()
-    console = Console()
+
+
+def _print_run(run, scene: str, prior: str) -> None:  # type: ignore[no-untyped-def]
+    from rich.table import Table
+
+    from armtrack.cli_support import stdout
+
+    console = stdout()
     counts: dict[str, int] = {}
     for p in run.poses:
         counts[p.status] = counts.get(p.status, 0) + 1
-    console.print(f"{out}: {len(run.poses)} frames, statuses {counts}, prior {cfg.fit.prior}")
-    if run.metrics is not None:
-        m = run.metrics
-        t = Table(title=f"{root.name} ({cfg.fit.prior})")
-        for col in (
-            "inverted",
-            "twist med°",
-            "twist med° (flex≥30)",
-            "elbow med mm",
-            "wrist med mm",
-            "fit fps",
-        ):
-            t.add_column(col, justify="right")
-        t.add_row(
-            f"{100 * m['inverted_fraction']:.0f}%",
-            f"{m['twist_error_deg_median']:.1f}",
-            f"{m.get('twist_error_deg_median_flexed', float('nan')):.1f}",
-            f"{m['elbow_error_mm_median']:.1f}",
-            f"{m['wrist_error_mm_median']:.1f}",
-            f"{m['fit_fps']:.1f}",
-        )
-        console.print(t)
+    console.print(f"{run.out_dir}: {len(run.poses)} frames, statuses {counts}, prior {prior}")
+    m = run.metrics
+    if m is None:
+        return
+    t = Table(title=f"{scene} ({prior})")
+    cells = {
+        "inverted": f"{100 * m['inverted_fraction']:.0f}%",
+        "twist med°": f"{m['twist_error_deg_median']:.1f}",
+        "twist med° (flex≥30)": f"{m.get('twist_error_deg_median_flexed', float('nan')):.1f}",
+        "elbow med mm": f"{m['elbow_error_mm_median']:.1f}",
+        "wrist med mm": f"{m['wrist_error_mm_median']:.1f}",
+        "fit fps": f"{m['fit_fps']:.1f}",
+    }
+    for col in cells:
+        t.add_column(col, justify="right")
+    t.add_row(*cells.values())
+    console.print(t)
 
 
 def register(app: typer.Typer) -> None:

@@ -23,9 +23,8 @@ Endpoints:
   (``KEY=VALUE`` TrackConfig overrides), ``initial_pose`` → ``{"id", "cameras", ...}`` (201).
 * ``POST /v1/sessions/{id}/frames`` — a point cloud ``{"points": (N, 3)}`` (JSON), or a frame-set
   of images: ``multipart/form-data`` with one PNG/JPEG file per camera (field name = camera
-  name) or JSON ``{"images": {camera: base64}}``; optional ``frame`` (default: last + 1, from 0;
-  must increase) and ``T_world_thorax`` → ``{"pose": FramePose dict, "cloud_points",
-  "timings_s"}``.
+  name) or JSON ``{"images": {camera: base64}}``; ``frame`` (required, increasing) and optional
+  ``T_world_thorax`` → ``{"pose": FramePose dict, "cloud_points", "timings_s"}``.
 * ``GET /v1/sessions/{id}`` (frames so far, last pose), ``DELETE /v1/sessions/{id}``.
 
 Choices:
@@ -43,6 +42,13 @@ Choices:
 * **Concurrency**: big parses and model queries run in a thread pool; frames are fitted in a
   pool of ``fit_workers`` threads, one frame of a session at a time (an :class:`asyncio.Lock`
   per session), so the event loop keeps answering (``/healthz`` included) during fits.
+* **Frame numbers are the client's**: requests posted at the same time reach a session in any
+  order, so the service cannot number them by arrival; ``frame`` is required (422 without it)
+  and must exceed the session's last (409 otherwise). A client that posts frames concurrently
+  should post them in order or expect 409 for one that arrives late.
+* **Models**: a session's model must be a right-shoulder model in the ISB thorax frame
+  (:func:`armtrack.tracker.stages.check_limits_model`; 422 otherwise); the limit queries accept
+  any loaded model.
 * **Threads**: ``armtrack serve --threads 1`` (default) sets torch's and OpenCV's threads to one:
   concurrent sessions then each get a core instead of oversubscribing; raise it for a single
   client on a many-core machine.

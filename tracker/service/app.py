@@ -1,8 +1,7 @@
 """The FastAPI application of the tracking service: routes, size limit, errors, OpenAPI.
 
-See :mod:`armtrack.tracker.service` for the API. :func:`create_app` builds one app around a set of loaded
-joint-limit models and a base :class:`armtrack.tracker.fitting.sequence.TrackConfig`; ``armtrack serve`` runs it
-with uvicorn.
+:func:`create_app` builds one app around loaded joint-limit models and a base TrackConfig;
+``armtrack serve`` runs it with uvicorn. The API and its choices: :mod:`armtrack.tracker.service`.
 """
 
 from __future__ import annotations
@@ -19,6 +18,14 @@ from typing import Any
 
 import numpy as np
 import torch
+from fastapi import FastAPI, Query, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.openapi.utils import get_openapi
+from pydantic import ValidationError
+from starlette.concurrency import run_in_threadpool
+from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.responses import Response
+
 from armtrack.limits import __version__
 from armtrack.limits.model import JointLimitModel
 from armtrack.limits.rotations import geodesic_angle, quaternion_to_matrix
@@ -46,13 +53,6 @@ from armtrack.tracker.service.parse import (
     parse_octet_stream,
 )
 from armtrack.tracker.service.sessions import SessionStore, build_session
-from fastapi import FastAPI, Query, Request
-from fastapi.exceptions import RequestValidationError
-from fastapi.openapi.utils import get_openapi
-from pydantic import ValidationError
-from starlette.concurrency import run_in_threadpool
-from starlette.exceptions import HTTPException as StarletteHTTPException
-from starlette.responses import Response
 
 __all__ = ["DEFAULT_MAX_REQUEST_BYTES", "create_app", "load_models"]
 
@@ -150,8 +150,7 @@ def create_app(
     async def lifespan(app: FastAPI):  # type: ignore[no-untyped-def]
         # Everything loaded so far (torch, models, the app) lives as long as the server: move it
         # out of the garbage collector's reach, so that the full collections which a big JSON
-        # body (50,000 objects for 10,000 quaternions) triggers do not rescan it (p99 of a 10k
-        # check: ~160 ms → ~40 ms on a loaded 2-core machine).
+        # body (50,000 objects for 10,000 quaternions) triggers do not rescan it.
         gc.collect()
         gc.freeze()
         yield
@@ -399,8 +398,8 @@ def create_app(
                 "multipart/form-data": {
                     "type": "object",
                     "description": "One file per camera of the session (field name = camera "
-                    "name, PNG or JPEG); optional text fields 'frame' (integer) and "
-                    "'T_world_thorax' (JSON 4×4).",
+                    "name, PNG or JPEG); the text field 'frame' (integer, required: frames "
+                    "in increasing order) and optionally 'T_world_thorax' (JSON 4×4).",
                     "additionalProperties": {"type": "string", "format": "binary"},
                 },
             },
@@ -408,9 +407,11 @@ def create_app(
     )
     async def post_frame(session_id: str, request: Request) -> Response:
         """Fit one frame, warm-started from the session's last: a point cloud (JSON
-        ``{"points": [[x, y, z], ...]}``, world mm) or a frame-set of images (multipart, one
-        file per camera; or JSON ``{"images": {camera: base64}}``) turned into a cloud by
-        stereo. Answers the FramePose (NaN → null)."""
+        ``{"points": [[x, y, z], ...], "frame": n}``, world mm) or a frame-set of images
+        (multipart, one file per camera; or JSON ``{"images": {camera: base64}, "frame": n}``)
+        turned into a cloud by stereo. ``frame`` is required and must increase: frames posted
+        at the same time are fitted one after another, in the order they get the session.
+        Answers the FramePose (NaN → null)."""
         session = store.get(session_id)
         media = media_type(request)
         frame_raw: Any = None
@@ -470,9 +471,9 @@ def create_app(
                 f"Content-Type {media!r} not supported; send application/json (points or "
                 "base64 images) or multipart/form-data (one file per camera)",
             )
-        if frame_raw is not None and (
-            isinstance(frame_raw, bool) or not isinstance(frame_raw, int) or frame_raw < 0
-        ):
+        if frame_raw is None:
+            session.next_frame(None)  # 422: concurrent frames arrive in any order, so number them
+        if isinstance(frame_raw, bool) or not isinstance(frame_raw, int) or frame_raw < 0:
             raise ServiceError(422, f"frame: expected a non-negative integer, got {frame_raw!r}")
         T = None if T_raw is None else as_transform(T_raw, "T_world_thorax")
         loop = asyncio.get_running_loop()
@@ -522,5 +523,6 @@ ending _deg. Non-finite numbers are null. Every error is {"detail": message}.
   little-endian floats (application/octet-stream + X-Shape, X-Dtype).
 * `POST /v1/sessions` → id; `POST /v1/sessions/{id}/frames` with a point cloud (JSON) or a
   frame-set of images (multipart, one PNG/JPEG per camera, field name = camera name; or JSON
-  base64); `GET` / `DELETE /v1/sessions/{id}`.
+  base64) and its `frame` number (required, increasing: concurrent requests arrive in any
+  order); `GET` / `DELETE /v1/sessions/{id}`.
 """

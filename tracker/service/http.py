@@ -13,10 +13,11 @@ from typing import Any
 
 import orjson
 import torch
-from armtrack.tracker.service.parse import ServiceError
 from pydantic import BaseModel
 from starlette.requests import Request
 from starlette.responses import Response
+
+from armtrack.tracker.service.parse import ServiceError
 
 __all__ = [
     "BodySizeLimit",

@@ -1,16 +1,8 @@
 """Request parsing for the tracking service: bodies → validated numpy arrays, or a clear 4xx.
 
-Every function here raises :class:`ServiceError` (an HTTP status and a message that names the
-field, what was expected, what came and what to do) and nothing else for bad input, so the
-routes can turn any problem into one JSON error ``{"detail": message}``.
-
-Big arrays are parsed with :func:`orjson.loads` (about 3× the standard library's speed) and
-:func:`numpy.asarray` rather than a pydantic model: validating a nested list of 40,000 floats in pydantic costs more than the whole query
-(see :mod:`armtrack.tracker.service`); the pydantic models in :mod:`armtrack.tracker.service.schemas` document the
-same bodies in the OpenAPI description.
-
-Conventions: quaternions ``(w, x, y, z)``, real part first; rotation matrices act on column
-vectors; positions in millimetres in the world frame of :mod:`armtrack.tracker.sensing.cameras`.
+Every function raises :class:`ServiceError` (an HTTP status and a message naming the field, what
+was expected, what came and what to do) and nothing else for bad input. Big arrays go through
+:func:`orjson.loads` and :func:`numpy.asarray`, not pydantic (why: :mod:`armtrack.tracker.service`).
 """
 
 from __future__ import annotations
@@ -154,6 +146,7 @@ def as_orientations(a: np.ndarray, name: str) -> np.ndarray:
         return a / norm[:, None] if a.size else a
     if a.ndim == 3 and a.shape[1:] == (3, 3):
         import torch
+
         from armtrack.limits.rotations import matrix_to_quaternion
 
         if not len(a):

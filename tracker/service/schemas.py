@@ -1,14 +1,7 @@
-"""Request and response schemas of the tracking service (pydantic, for validation and OpenAPI).
+"""Request and response schemas of the tracking service (pydantic: validation and OpenAPI).
 
-The small bodies (a new session) are validated with these models directly. The big ones — limit
-queries with thousands of orientations, point clouds, images — are parsed by
-:mod:`armtrack.tracker.service.parse` straight into numpy (pydantic validation of a nested list of 40,000
-floats costs more than the query itself); their models here only document the bodies in
-``/openapi.json``.
-
-Conventions: quaternions ``(w, x, y, z)``, real part first; rotation matrices act on column
-vectors; positions in millimetres in the world frame of :mod:`armtrack.tracker.sensing.cameras`; angles in degrees
-in names ending ``_deg``. Non-finite numbers in responses are JSON ``null``.
+Small bodies (a new session) are validated with these models; the big ones are parsed by
+:mod:`armtrack.tracker.service.parse` and documented here only (why: :mod:`armtrack.tracker.service`).
 """
 
 from __future__ import annotations
@@ -39,6 +32,11 @@ _FORBID = ConfigDict(extra="forbid")
 Quaternions = list[list[float]]
 Matrices = list[list[list[float]]]
 Matrix4 = list[list[float]]
+
+_FRAME = (
+    "Frame number, required, greater than the session's last (409 otherwise): requests posted "
+    "at the same time arrive in any order, so the client numbers its frames."
+)
 
 
 class ErrorResponse(BaseModel):
@@ -226,9 +224,7 @@ class FramePointsRequest(BaseModel):
     model_config = _FORBID
 
     points: list[list[float]] = Field(description="(N, 3) world points, mm.")
-    frame: int | None = Field(
-        None, ge=0, description="Frame index (default: the last one + 1, from 0)."
-    )
+    frame: int = Field(ge=0, description=_FRAME)
     T_world_thorax: Matrix4 | None = Field(
         None, description="This frame's torso pose (default: the session's)."
     )
@@ -242,7 +238,7 @@ class FrameImagesRequest(BaseModel):
     images: dict[str, str] = Field(
         description="camera name → base64 of its PNG or JPEG file, one per camera of the rig."
     )
-    frame: int | None = Field(None, ge=0)
+    frame: int = Field(ge=0, description=_FRAME)
     T_world_thorax: Matrix4 | None = None
 
 

@@ -1,15 +1,8 @@
-"""Tracking sessions of the service: one :class:`armtrack.tracker.fitting.sequence.SequenceTracker` each.
+"""Tracking sessions of the service: one :class:`armtrack.tracker.fitting.sequence.SequenceTracker`
+each, plus what stays fixed over the sequence (rig, body, config, model, torso pose).
 
-A session holds what stays fixed over a sequence — the rig (from the calibration text), the
-body, the resolved :class:`armtrack.tracker.fitting.sequence.TrackConfig`, the joint-limit model, the default torso
-pose — and the tracker, whose state (last pose, whether the next frame needs a fresh
-initialisation) warm-starts each frame from the previous one.
-
-Concurrency: each session has an :class:`asyncio.Lock`, so its frames are fitted one at a time
-and in the order they arrive; different sessions run in parallel in the service's worker
-threads. :meth:`Session.fit_frame` is all-or-nothing: when the fit raises, the tracker's state is
-restored to what it was before the frame and a 500 :class:`armtrack.tracker.service.parse.ServiceError`
-is raised, so the next frame continues as if the failed one had never been sent.
+Frames of a session are fitted one at a time, in increasing ``frame`` order, and a failed fit
+leaves the session as it was (see :mod:`armtrack.tracker.service`).
 """
 
 from __future__ import annotations
@@ -28,14 +21,16 @@ from typing import Any
 
 import numpy as np
 import torch
+
+from armtrack.config import ConfigError, config_to_dict, load_config
+from armtrack.errors import InputError
+from armtrack.fileio import json_safe
 from armtrack.tracker.fitting.body import ArmBody, load_body
 from armtrack.tracker.fitting.sequence import SequenceTracker, TrackConfig
 from armtrack.tracker.sensing.cameras import CalibrationError, Rig, read_calibration
 from armtrack.tracker.service.parse import ServiceError, as_transform, decode_image
 from armtrack.tracker.service.schemas import SessionCreate
-
-from armtrack.config import ConfigError, config_to_dict, load_config
-from armtrack.fileio import json_safe
+from armtrack.tracker.stages import check_limits_model, make_tracker
 
 __all__ = ["Session", "SessionStore", "build_session", "read_calibration_text"]
 
@@ -89,19 +84,24 @@ class Session:
     created_s: float = field(default_factory=time.time)
 
     def next_frame(self, frame: int | None) -> int:
-        """The index of the next frame: ``frame`` when given (must follow the last one), else the
-        last one + 1 (0 first).
+        """Check the client's frame number: required (requests posted at the same time arrive
+        in any order, so the service cannot number them) and after the session's last frame.
 
         Raises:
-            ServiceError: 409 when ``frame`` does not come after the session's last frame.
+            ServiceError: 422 without a number, 409 when it does not follow the last frame.
         """
         if frame is None:
-            return 0 if self.last_frame is None else self.last_frame + 1
+            nxt = 0 if self.last_frame is None else self.last_frame + 1
+            raise ServiceError(
+                422,
+                f"frame: required; give each frame its number (the next one here is {nxt}, "
+                "frames in increasing order)",
+            )
         if self.last_frame is not None and frame <= self.last_frame:
             raise ServiceError(
                 409,
                 f"frame {frame}: the session is already at frame {self.last_frame}; frames must "
-                "come in increasing order (leave 'frame' out to take the next one)",
+                "come in increasing order",
             )
         return int(frame)
 
@@ -261,12 +261,10 @@ def build_session(
                 404, f"limits: no model named {name!r}; loaded models are {sorted(models)}"
             )
         model = models[name]
-        if getattr(model, "side", "right") != "right":
-            raise ServiceError(
-                422,
-                f"limits: model {name!r} is for the {model.side} side; the tracker needs a "
-                "right-side model",
-            )
+        try:
+            check_limits_model(model, f"limits: model {name!r}")
+        except InputError as err:
+            raise ServiceError(422, str(err)) from None
     overrides = [str(s) for s in req.config]
     if model is None and not any(s.split("=", 1)[0].strip() == "fit.prior" for s in overrides):
         overrides.append("fit.prior=none")
@@ -274,7 +272,7 @@ def build_session(
         cfg = load_config(TrackConfig, config_to_dict(base_cfg), overrides)
     except ConfigError as err:
         raise ServiceError(422, f"config: {err}") from None
-    if model is None and cfg.fit.prior in ("shoulder", "both"):
+    if model is None and cfg.fit.prior.uses_shoulder:
         raise ServiceError(
             422,
             f"config: fit.prior={cfg.fit.prior} needs a joint-limit model, but limits is null; "
@@ -314,10 +312,10 @@ def build_session(
             )
         truth_init = (q / n, float(req.initial_pose.elbow_flexion_deg))
     try:
-        tracker = SequenceTracker(
+        tracker = make_tracker(
             body, cfg.fit, model, viewpoints_mm=viewpoints, truth_init=truth_init
         )
-    except ValueError as err:
+    except InputError as err:
         raise ServiceError(422, f"config: {err}") from None
     return Session(
         id=secrets.token_urlsafe(9),
