@@ -31,6 +31,7 @@ from armtrack.fileio import atomic_write
 
 __all__ = [
     "STRICT",
+    "STRICT_FINITE",
     "ConfigError",
     "apply_overrides",
     "config_to_dict",
@@ -42,6 +43,8 @@ T = TypeVar("T")
 
 #: pydantic configuration shared by all config dataclasses: unknown keys are errors.
 STRICT = pydantic.ConfigDict(extra="forbid", validate_assignment=True)
+#: :data:`STRICT`, and NaN or infinite numbers are errors too (scene, rig and stereo configs).
+STRICT_FINITE = pydantic.ConfigDict(extra="forbid", validate_assignment=True, allow_inf_nan=False)
 
 
 class ConfigError(InputError):
@@ -93,9 +96,23 @@ def _format_errors(err: pydantic.ValidationError, source: str) -> str:
         loc = ".".join(str(p) for p in e["loc"]) or "(top level)"
         if e["type"] == "extra_forbidden" or e["type"] == "unexpected_keyword_argument":
             lines.append(f"unknown key {loc!r}: remove it or check its spelling")
+        elif e["type"] == "value_error":  # our validators: the message names the values
+            msg = e["msg"].removeprefix("Value error, ")
+            lines.append(msg if loc == "(top level)" else f"{loc}: {msg}")
         else:
-            lines.append(f"{loc}: {e['msg']} (got {e.get('input')!r})")
+            lines.append(f"{loc}: {e['msg']} (got {_short(e.get('input'))})")
     return f"{source}: invalid config — " + "; ".join(lines)
+
+
+def _short(value: Any, limit: int = 60) -> str:
+    """A value for an error message: sections are named by their keys, long reprs cut."""
+    if isinstance(value, Mapping):
+        keys = ", ".join(map(str, list(value)[:6])) + (", …" if len(value) > 6 else "")
+        return f"a mapping with keys {keys}" if value else "an empty mapping"
+    if isinstance(value, list | tuple) and len(repr(value)) > limit:
+        return f"a list of {len(value)} items"
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 1] + "…"
 
 
 def load_config(

@@ -144,7 +144,9 @@ def test_limits_imports_nothing_of_tracker_in_source() -> None:
 def test_limits_loads_without_tracker_opencv_or_open3d() -> None:
     """Importing every limits module (and the shared infrastructure) in a fresh interpreter
     leaves no armtrack.tracker, cv2 or open3d module loaded."""
-    infra = [m for m in MODULES if m.count(".") == 1 and m.startswith("armtrack.")]
+    infra = [
+        m for m in MODULES if m.count(".") == 1 and m not in ("armtrack.limits", "armtrack.tracker")
+    ]
     names = sorted(m for m in MODULES if m.startswith("armtrack.limits")) + sorted(
         m for m in infra if m not in ("armtrack.cli", "armtrack.cli_support")
     )
@@ -166,9 +168,7 @@ def test_limits_loads_without_tracker_opencv_or_open3d() -> None:
 def test_pyproject_lists_every_package_folder() -> None:
     cfg = tomllib.loads((REPO / "pyproject.toml").read_text(encoding="utf-8"))["tool"]["setuptools"]
     listed = set(cfg["packages"])
-    folders = {"armtrack.configs"} | {
-        m for m, p in MODULES.items() if p.name == "__init__.py"
-    }
+    folders = {"armtrack.configs"} | {m for m, p in MODULES.items() if p.name == "__init__.py"}
     assert listed == folders, (
         f"pyproject.toml [tool.setuptools] packages: missing {sorted(folders - listed)}, "
         f"stale {sorted(listed - folders)}"
