@@ -28,6 +28,7 @@ _LAZY = {
     **dict.fromkeys(("JointLimitModel", "LimitsConfig", "ModelFileError"), "model"),
     **dict.fromkeys(
         (
+            "as_unit_quaternion64",
             "axis_angle_to_quaternion",
             "canonical_quaternion",
             "compose_swing_twist",
@@ -58,6 +59,7 @@ if TYPE_CHECKING:  # for type checkers and IDEs: the same names, imported eagerl
     )
     from armtrack.limits.model import JointLimitModel, LimitsConfig, ModelFileError
     from armtrack.limits.rotations import (
+        as_unit_quaternion64,
         axis_angle_to_quaternion,
         canonical_quaternion,
         compose_swing_twist,
@@ -99,6 +101,7 @@ __all__ = [
     "ModelFileError",
     "ShoulderFrames",
     "__version__",
+    "as_unit_quaternion64",
     "axis_angle_to_quaternion",
     "canonical_quaternion",
     "compose_swing_twist",

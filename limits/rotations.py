@@ -30,6 +30,7 @@ from armtrack.checks import as_float_tensor, check_finite, check_last_dims, chec
 
 __all__ = [
     "REST_ROTATION",
+    "as_unit_quaternion64",
     "axis_angle_to_quaternion",
     "canonical_quaternion",
     "compose_swing_twist",
@@ -322,9 +323,13 @@ def compose_swing_twist(
     return canonical_quaternion(q)
 
 
-def _unit_quaternions64(q: object, name: str = "q") -> torch.Tensor:
-    """Unit quaternions ``(..., 4)`` or rotation matrices ``(..., 3, 3)`` → unit quaternions,
-    float64."""
+def as_unit_quaternion64(q: object, name: str = "q") -> torch.Tensor:
+    """Unit quaternions ``(..., 4)`` (w, x, y, z) or rotation matrices ``(..., 3, 3)`` → unit
+    quaternions ``(..., 4)``, float64, renormalised.
+
+    Raises:
+        ValueError: another shape, or quaternions whose norm is not close to 1.
+    """
     t = as_float_tensor(q, name, dtype=torch.float64)
     if t.ndim >= 2 and tuple(t.shape[-2:]) == (3, 3):
         return matrix_to_quaternion(t)
@@ -357,7 +362,7 @@ def decompose_swing_twist(q: object) -> tuple[torch.Tensor, torch.Tensor, torch.
         >>> [round(float(v), 6) + 0.0 for v in decompose_swing_twist(q)]
         [90.0, 0.0, 30.0]
     """
-    q = _unit_quaternions64(q)
+    q = as_unit_quaternion64(q)
     ex = torch.tensor([1.0, 0.0, 0.0], dtype=q.dtype).expand(*q.shape[:-1], 3)
     d = quaternion_apply(q, ex)
     th = torch.atan2(torch.hypot(d[..., 0], d[..., 2]), -d[..., 1])

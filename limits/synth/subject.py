@@ -48,13 +48,13 @@ import torch
 from pydantic import model_validator
 from pydantic.dataclasses import dataclass
 
-from armtrack.checks import as_float_tensor, check_unit_quaternion, flatten_batch
+from armtrack.checks import flatten_batch
 from armtrack.config import STRICT
 from armtrack.limits.rotations import (
+    as_unit_quaternion64,
     compose_swing_twist,
     decompose_swing_twist,
     geodesic_angle,
-    matrix_to_quaternion,
     random_quaternion,
 )
 
@@ -224,20 +224,6 @@ def _twist_np(
     c = pc[0] + pc[1] * ct + pc[2] * ct**2 + rom.twist_centre_forward_deg * dx
     h = ph[0] + ph[1] * ct + ph[2] * ct**2 + rom.twist_half_forward_deg * dx
     return c, h
-
-
-def _to_quaternion(q: object, name: str = "q") -> torch.Tensor:
-    """Accept unit quaternions ``(..., 4)`` or rotation matrices ``(..., 3, 3)``; float64 out."""
-    t = as_float_tensor(q, name, dtype=torch.float64)
-    if t.ndim >= 2 and tuple(t.shape[-2:]) == (3, 3):
-        return matrix_to_quaternion(t)
-    if t.ndim < 1 or t.shape[-1] != 4:
-        raise ValueError(
-            f"{name}: expected quaternions (..., 4) as (w, x, y, z) or rotation matrices (..., 3, 3), "
-            f"got shape {tuple(t.shape)}"
-        )
-    t = check_unit_quaternion(t, name)
-    return t / torch.linalg.vector_norm(t, dim=-1, keepdim=True)
 
 
 class SyntheticSubject:
@@ -476,7 +462,7 @@ class SyntheticSubject:
     def _flat_query(
         self, q: object, fn: Callable[[torch.Tensor], torch.Tensor], k: int
     ) -> torch.Tensor:
-        t = _to_quaternion(q)
+        t = as_unit_quaternion64(q)
         flat, restore = flatten_batch(t, 1)
         return restore(fn(flat), k)
 

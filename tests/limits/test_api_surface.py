@@ -14,6 +14,7 @@ from armtrack import limits
 from armtrack.limits import io as limits_io
 
 PUBLIC = {
+    "as_unit_quaternion64",
     "REST_ROTATION",
     "JointLimitModel",
     "LimitsConfig",
@@ -67,6 +68,7 @@ PUBLIC_IO = {
 MODULE_ALL = {
     "armtrack.limits.rotations": {
         "REST_ROTATION",
+        "as_unit_quaternion64",
         "axis_angle_to_quaternion",
         "canonical_quaternion",
         "compose_swing_twist",
