@@ -28,7 +28,13 @@ from armtrack.tracker.fitting.body import ArmBody
 from armtrack.tracker.fitting.fit_config import FitConfig
 from armtrack.tracker.fitting.kinematics import ArmPose
 
-__all__ = ["robust_kernel", "select_arm_points", "surface_distance", "torso_distance"]
+__all__ = [
+    "robust_kernel",
+    "segment_distance",
+    "select_arm_points",
+    "surface_distance",
+    "torso_distance",
+]
 
 
 def robust_kernel(d: torch.Tensor, kind: str, scale: float) -> torch.Tensor:
@@ -49,7 +55,7 @@ def robust_kernel(d: torch.Tensor, kind: str, scale: float) -> torch.Tensor:
     raise ValueError(f"robust: expected geman_mcclure, huber or truncated, got {kind!r}")
 
 
-def _segment_distance(p: torch.Tensor, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+def segment_distance(p: torch.Tensor, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     """Distance of points ``p (..., N, 3)`` to segments ``a → b (..., 3)`` → ``(..., N)``."""
     ab = (b - a)[..., None, :]
     ap = p - a[..., None, :]
@@ -90,8 +96,8 @@ def surface_distance(
     Returns:
         ``(..., N)`` distances, mm.
     """
-    up = _segment_distance(points_mm, pose.shoulder_mm, pose.elbow_mm) - body.upper_arm.radius_mm
-    fore = _segment_distance(points_mm, pose.elbow_mm, pose.wrist_mm) - body.forearm.radius_mm
+    up = segment_distance(points_mm, pose.shoulder_mm, pose.elbow_mm) - body.upper_arm.radius_mm
+    fore = segment_distance(points_mm, pose.elbow_mm, pose.wrist_mm) - body.forearm.radius_mm
     d = torch.minimum(up, fore)
     if hand == "none":
         return d
@@ -109,7 +115,7 @@ def surface_distance(
     x_axis = pose.R_world_fore[..., :, 0]
     a = pose.hand_mm - (sx - r) * x_axis
     b = pose.hand_mm + (sx - r) * x_axis
-    return torch.minimum(d, _segment_distance(points_mm, a, b) - r)
+    return torch.minimum(d, segment_distance(points_mm, a, b) - r)
 
 
 def torso_distance(
@@ -130,11 +136,11 @@ def torso_distance(
     d = _ellipsoid_distance(p, v(t.centre_mm), torch.eye(3, dtype=p.dtype), v(t.semi_axes_mm))
     gc, h = v(t.girdle_centre_mm), t.girdle_half_length_mm
     off = v((0.0, 0.0, h))
-    d = torch.minimum(d, _segment_distance(p, gc - off, gc + off) - t.girdle_radius_mm)
+    d = torch.minimum(d, segment_distance(p, gc - off, gc + off) - t.girdle_radius_mm)
     if body.head is not None:
         nb = v(body.head.neck_base_mm)
         top = nb + v((0.0, body.head.neck_length_mm, 0.0))
-        d = torch.minimum(d, _segment_distance(p, nb, top) - body.head.neck_radius_mm)
+        d = torch.minimum(d, segment_distance(p, nb, top) - body.head.neck_radius_mm)
         hc = v(body.head.head_centre_mm)
         d = torch.minimum(d, torch.linalg.vector_norm(p - hc, dim=-1) - body.head.head_radius_mm)
     return d
