@@ -30,8 +30,9 @@ def render_scene_file(
     depth: bool = True,
     on_frame: Callable[[int], Any] | None = None,
 ) -> tuple[Any, Path, Any]:
-    """Render a scene file (or a loaded :class:`armtrack.tracker.synthetic.scene.Scene`) into a
-    scene folder (default ``results/scenes/<name>``).
+    """Render a scene file (or a loaded :class:`armtrack.tracker.synthetic.scene.Scene` or
+    :class:`armtrack.tracker.synthetic.upper_scene.UpperScene`; a file with ``kind: upper_body``
+    is an upper-body scene) into a scene folder (default ``results/scenes/<name>``).
 
     Returns:
         ``(scene, out_dir, RenderResult)`` (:func:`armtrack.tracker.synthetic.scene.render_scene`).
@@ -41,9 +42,21 @@ def render_scene_file(
     """
     from armtrack.tracker.experiments.experiment import parse_frame_range
     from armtrack.tracker.synthetic.scene import load_scene, render_scene
+    from armtrack.tracker.synthetic.upper_scene import (
+        UpperScene,
+        is_upper_scene_file,
+        load_upper_scene,
+        render_upper_scene,
+    )
 
     from_file = isinstance(scene_file, str | Path)
-    scene = load_scene(scene_file, list(overrides), strict=True) if from_file else scene_file
+    upper = is_upper_scene_file(scene_file) if from_file else isinstance(scene_file, UpperScene)
+    if from_file:
+        load = load_upper_scene if upper else load_scene
+        scene = load(scene_file, list(overrides), strict=True)
+    else:
+        scene = scene_file
+    render_scene = render_upper_scene if upper else render_scene  # upper bodies: kind upper_body
     cfg = scene.config
     out = Path(out_dir) if out_dir is not None else Path("results") / "scenes" / cfg.name
     if frames is None or isinstance(frames, str):

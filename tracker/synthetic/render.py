@@ -62,6 +62,8 @@ from armtrack.tracker.sensing.cameras import Camera, Rig
 __all__ = [
     "BACKGROUND_ID",
     "BackgroundConfig",
+    "Light",
+    "MeshPart",
     "Primitive",
     "View",
     "primitive_mesh",
@@ -127,6 +129,66 @@ class Primitive:
         object.__setattr__(self, "size", size)
         object.__setattr__(self, "T_world_prim", T)
         object.__setattr__(self, "part_id", int(self.part_id))
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class MeshPart:
+    """A triangle mesh drawn as one part (e.g. one part of a blended body surface).
+
+    Attributes:
+        name: e.g. ``"right_forearm"``.
+        part_id: label of its pixels, 0..255.
+        vertices: (V, 3) world mm; triangles: (T, 3) vertex indices.
+        T_world_prim: (4, 4) rigid frame the part's solid texture is glued to (it moves with it).
+        texture_seed: seed of the procedural texture.
+    """
+
+    name: str
+    part_id: int
+    vertices: np.ndarray
+    triangles: np.ndarray
+    T_world_prim: np.ndarray
+    texture_seed: int = 0
+    kind: str = "mesh"
+
+    def __post_init__(self) -> None:
+        v = np.asarray(self.vertices, dtype=np.float64)
+        t = np.asarray(self.triangles, dtype=np.int64)
+        if v.ndim != 2 or v.shape[1] != 3 or len(v) == 0 or not np.isfinite(v).all():
+            raise ValueError(
+                f"MeshPart {self.name!r}: vertices must be finite (V, 3), got {v.shape}"
+            )
+        if t.ndim != 2 or t.shape[1] != 3 or len(t) == 0 or t.min() < 0 or t.max() >= len(v):
+            raise ValueError(
+                f"MeshPart {self.name!r}: triangles must be (T, 3) indices into the {len(v)} vertices"
+            )
+        T = np.asarray(self.T_world_prim, dtype=np.float64)
+        R = T[:3, :3] if T.shape == (4, 4) else np.zeros((3, 3))
+        if np.abs(R.T @ R - np.eye(3)).max() > 1e-5 or np.linalg.det(R) < 0:
+            raise ValueError(
+                f"MeshPart {self.name!r}: T_world_prim must be a rigid (4, 4) transform"
+            )
+        if not 0 <= int(self.part_id) <= 255:
+            raise ValueError(
+                f"MeshPart {self.name!r}: part_id must be in 0..255, got {self.part_id}"
+            )
+        for k, a in (("vertices", v), ("triangles", t), ("T_world_prim", T)):
+            object.__setattr__(self, k, a)
+        object.__setattr__(self, "part_id", int(self.part_id))
+
+
+@dataclasses.dataclass(frozen=True)
+class Light:
+    """A directional light plus ambient light: shade = ambient + diffuse · max(n · direction, 0).
+
+    Attributes:
+        direction: (3,) world unit vector toward the light.
+        ambient, diffuse: weights (the image saturates where their sum times the albedo exceeds 1).
+    """
+
+    direction: tuple[float, float, float]
+    ambient: float = 0.45
+    diffuse: float = 0.55
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -301,12 +363,14 @@ def _local_mesh(kind: str, size: tuple[float, ...]) -> tuple[np.ndarray, np.ndar
     return np.concatenate(verts), np.concatenate(tris)
 
 
-def primitive_mesh(prim: Primitive) -> tuple[np.ndarray, np.ndarray]:
+def primitive_mesh(prim: Primitive | MeshPart) -> tuple[np.ndarray, np.ndarray]:
     """The primitive's triangle mesh in world mm: ``(vertices (V, 3) float64, triangles (T, 3) int64)``.
 
     Tessellation is fine enough that the surface deviates from the analytic shape by well under
-    1 mm for radii up to ~200 mm.
+    1 mm for radii up to ~200 mm. A :class:`MeshPart` is its own mesh.
     """
+    if isinstance(prim, MeshPart):
+        return prim.vertices, prim.triangles
     v, t = _local_mesh(prim.kind, prim.size)
     T = prim.T_world_prim
     return v @ T[:3, :3].T + T[:3, 3], t
@@ -356,7 +420,7 @@ def _world_rays(cam: Camera) -> tuple[np.ndarray, np.ndarray, o3d.core.Tensor]:
 
 
 def _check_args(
-    prims: Sequence[Primitive],
+    prims: Sequence[Primitive | MeshPart],
     rig: Rig,
     background: BackgroundConfig | None,
     noise_sigma: float,
@@ -366,8 +430,10 @@ def _check_args(
     if noise_sigma < 0 or blur_sigma < 0:
         raise ValueError(f"noise_sigma and blur_sigma must be ≥ 0, got {noise_sigma}, {blur_sigma}")
     for p in prims:
-        if not isinstance(p, Primitive):
-            raise TypeError(f"prims: expected Primitive objects, got {type(p).__name__}")
+        if not isinstance(p, Primitive | MeshPart):
+            raise TypeError(
+                f"prims: expected Primitive or MeshPart objects, got {type(p).__name__}"
+            )
     names = list(rig.names if cameras is None else cameras)
     for n in names:
         if n not in rig.names:
@@ -376,7 +442,7 @@ def _check_args(
 
 
 def _build_scene(
-    prims: Sequence[Primitive], bg: BackgroundConfig
+    prims: Sequence[Primitive | MeshPart], bg: BackgroundConfig
 ) -> tuple[o3d.t.geometry.RaycastingScene, dict[int, _Geom]]:
     """The ray-casting scene of the primitives (in order) then the background planes."""
     scene = o3d.t.geometry.RaycastingScene()
@@ -418,8 +484,10 @@ def _shade(
     geoms: dict[int, _Geom],
     bg: BackgroundConfig,
     chunk: int | None = None,
+    light: Light | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Colour (N, 3) float32 in 0..1 and part ids (N,) uint8 of N ray hits.
+    """Colour (N, 3) float32 in 0..1 and part ids (N,) uint8 of N ray hits (``light``: the
+    default light when ``None``).
 
     Every operation is per hit (row), so shading a subset of the hits gives the same values, and
     so does doing the matrix products ``chunk`` rows at a time (which keeps OpenBLAS on one thread
@@ -428,13 +496,15 @@ def _shade(
     step = max(len(t_v), 1) if chunk is None else chunk
     pw = origin + t_v[:, None] * d_hit
     # two-sided Lambertian shading: normals facing away from the camera are flipped
-    light = _LIGHT_DIR.astype(np.float32)
+    ambient, diffuse = (_AMBIENT, _DIFFUSE) if light is None else (light.ambient, light.diffuse)
+    light_dir = _LIGHT_DIR if light is None else np.asarray(light.direction, dtype=np.float64)
+    light = light_dir.astype(np.float32)
     if len(t_v) <= step:
         ndotl = n @ light
     else:
         ndotl = np.concatenate([n[i : i + step] @ light for i in range(0, len(t_v), step)])
     ndotl = np.where(np.einsum("ij,ij->i", n, d_hit) > 0, -ndotl, ndotl)
-    shade = _AMBIENT + _DIFFUSE * np.clip(ndotl, 0.0, 1.0)
+    shade = ambient + diffuse * np.clip(ndotl, 0.0, 1.0)
     labels = np.zeros(len(t_v), dtype=np.uint8)
     albedo = np.empty((len(t_v), 3), dtype=np.float32)
     for g, (part, Rl, tl, tex, axes) in geoms.items():
@@ -456,6 +526,7 @@ def _cast_all(
     geoms: dict[int, _Geom],
     cam: Camera,
     bg: BackgroundConfig,
+    light: Light | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Cast every pixel's ray: ``(image (H, W, 3) float32 in 0..255, depth (H*W,), labels (H*W,))``."""
     origins, dirs, rays = _world_rays(cam)
@@ -473,7 +544,7 @@ def _cast_all(
     else:
         idx = np.flatnonzero(valid)
         d_hit, n, t_v = dirs[idx], hit["primitive_normals"].numpy()[idx], t_hit[idx]
-    color[idx], labels[idx] = _shade(origins[0], t_v, d_hit, n, gid[idx], geoms, bg)
+    color[idx], labels[idx] = _shade(origins[0], t_v, d_hit, n, gid[idx], geoms, bg, light=light)
     img = (color.reshape(H, W, 3) * 255.0).astype(np.float32)
     return img, depth, labels
 
@@ -491,7 +562,7 @@ def _sensor(
 
 
 def _render_views_reference(
-    prims: Sequence[Primitive],
+    prims: Sequence[Primitive | MeshPart],
     rig: Rig,
     *,
     background: BackgroundConfig | None = None,
@@ -575,9 +646,14 @@ def _cam_cache(cam: Camera) -> _CamCache:
     return c
 
 
-def _background_view(cam: Camera, bg: BackgroundConfig) -> _BackgroundView:
+def _background_view(
+    cam: Camera, bg: BackgroundConfig, light: Light | None = None
+) -> _BackgroundView:
     """The background (wall and floor, or nothing) as ``cam`` sees it without any primitive, cached
-    per camera and background config: what the full render gives wherever no primitive is."""
+    per camera and background config: what the full render gives wherever no primitive is.
+    Under another ``light`` the cached view is re-shaded per plane (equal up to float rounding)."""
+    if light is not None:
+        return _relit_background(cam, bg, light, _background_view(cam, bg))
     key = (_camera_key(cam), *(getattr(bg, f.name) for f in dataclasses.fields(bg)))
     v = _BG_CACHE.get(key)
     if v is None:
@@ -590,10 +666,37 @@ def _background_view(cam: Camera, bg: BackgroundConfig) -> _BackgroundView:
     return v
 
 
-def _bounds(prim: Primitive) -> list[tuple[np.ndarray, np.ndarray]]:
+def _relit_background(
+    cam: Camera, bg: BackgroundConfig, light: Light, base: _BackgroundView
+) -> _BackgroundView:
+    """``base`` (shaded by the default light) re-shaded by ``light``: the wall and the floor are
+    planes, so each one's shade is a constant factor."""
+    origins, dirs, _ = _world_rays(cam)
+    hit = base.depth > 0
+    p = origins + base.depth[:, None] * dirs
+    wall = np.abs(p[:, 1] - bg.wall_y_mm) < np.abs(p[:, 2] - bg.floor_z_mm)
+    n = np.where(wall[:, None], np.float32([0, 1, 0]), np.float32([0, 0, 1]))
+    facing = np.where(np.einsum("ij,ij->i", n, dirs) > 0, -1.0, 1.0)
+
+    def shade(direction: np.ndarray, ambient: float, diffuse: float) -> np.ndarray:
+        return ambient + diffuse * np.clip(facing * (n @ direction), 0.0, 1.0)
+
+    old = shade(_LIGHT_DIR, _AMBIENT, _DIFFUSE)
+    new = shade(np.asarray(light.direction, dtype=np.float64), light.ambient, light.diffuse)
+    factor = np.where(hit, new / np.maximum(old, 1e-6), 1.0).astype(np.float32)
+    img = base.img * factor.reshape(cam.height, cam.width, 1)
+    rgb = np.clip(np.rint(img), 0, 255).astype(np.uint8)
+    return _BackgroundView(img, rgb, base.depth, base.labels)
+
+
+def _bounds(prim: Primitive | MeshPart) -> list[tuple[np.ndarray, np.ndarray]]:
     """Ellipsoids ``(centre (3,), A (3, 3))``, i.e. ``{centre + A u : |u| ≤ 1}``, in world mm, grown by
     ``_CULL_PAD_MM``, whose union's convex hull contains the primitive's mesh (the shapes are
-    convex and every mesh vertex lies on the analytic surface)."""
+    convex and every mesh vertex lies on the analytic surface). A :class:`MeshPart`: the ellipsoid
+    through the corners of its bounding box."""
+    if isinstance(prim, MeshPart):
+        lo, hi = prim.vertices.min(axis=0), prim.vertices.max(axis=0)
+        return [((lo + hi) / 2, np.diag(np.sqrt(3.0) * (hi - lo) / 2 + _CULL_PAD_MM))]
     T = prim.T_world_prim
     R, c = T[:3, :3], T[:3, 3]
     s = np.asarray(prim.size)
@@ -653,7 +756,9 @@ def _near_segment(
     return (pp + s * (2 * pa + s) - r * r) * vv <= (pv + s * av) ** 2
 
 
-def _body_pixels(prims: Sequence[Primitive], cam: Camera, cc: _CamCache) -> np.ndarray | None:
+def _body_pixels(
+    prims: Sequence[Primitive | MeshPart], cam: Camera, cc: _CamCache
+) -> np.ndarray | None:
     """Sorted flat indices of the pixels whose rays may hit a primitive (a superset), or ``None``
     for "maybe all" (a primitive reaches behind the camera)."""
     R, o = cam.T_world_cam[:3, :3], cam.T_world_cam[:3, 3]
@@ -687,12 +792,13 @@ def _body_pixels(prims: Sequence[Primitive], cam: Camera, cc: _CamCache) -> np.n
 def _render_camera(
     scene: o3d.t.geometry.RaycastingScene,
     geoms: dict[int, _Geom],
-    prims: Sequence[Primitive],
+    prims: Sequence[Primitive | MeshPart],
     cam: Camera,
     cc: _CamCache,
     back: _BackgroundView,
     bg: BackgroundConfig,
     sensor: tuple[float, float, int, int],
+    light: Light | None = None,
 ) -> tuple[View, int]:
     """One camera: cast the rays that may hit a primitive, paste the primitives' hits over the cached
     background. Returns the view and the number of rays cast."""
@@ -715,7 +821,7 @@ def _render_camera(
             t_v = t_hit[body]
             n = hit["primitive_normals"].numpy()[body]
             color, part = _shade(
-                cc.rays[0, :3], t_v, cc.rays[j, 3:], n, gid[body], geoms, bg, _CHUNK
+                cc.rays[0, :3], t_v, cc.rays[j, 3:], n, gid[body], geoms, bg, _CHUNK, light
             )
             depth[j] = t_v
             labels[j] = part
@@ -731,7 +837,7 @@ def _render_camera(
 
 
 def render_views(
-    prims: Sequence[Primitive],
+    prims: Sequence[Primitive | MeshPart],
     rig: Rig,
     *,
     background: BackgroundConfig | None = None,
@@ -739,6 +845,7 @@ def render_views(
     blur_sigma: float = 0.0,
     seed: int = 0,
     cameras: Sequence[str] | None = None,
+    light: Light | None = None,
 ) -> dict[str, View]:
     """Render every camera (or ``cameras``) of ``rig`` looking at ``prims``.
 
@@ -750,13 +857,14 @@ def render_views(
         blur_sigma: Gaussian blur (optics) in pixels, applied before the noise; 0 = none.
         seed: seed of the sensor noise (different per camera, the same for the same seed).
         cameras: names of the cameras to render (default: all, in rig order).
+        light: the light of this render (default: the fixed default light).
 
     Returns:
         ``{camera name: View}``.
 
     Raises:
         ValueError: an unknown camera name or negative noise/blur.
-        TypeError: an element of ``prims`` is not a :class:`Primitive`.
+        TypeError: an element of ``prims`` is not a :class:`Primitive` or :class:`MeshPart`.
     """
     names, bg = _check_args(prims, rig, background, noise_sigma, blur_sigma, cameras)
     # The same scene as the reference (primitives, then the background): every ray cast gets the
@@ -766,9 +874,8 @@ def render_views(
     for name in names:
         cam = rig[name]
         sensor = (blur_sigma, noise_sigma, seed, rig.names.index(name))
-        jobs.append(
-            (scene, geoms, prims, cam, _cam_cache(cam), _background_view(cam, bg), bg, sensor)
-        )
+        back = _background_view(cam, bg, light)
+        jobs.append((scene, geoms, prims, cam, _cam_cache(cam), back, bg, sensor, light))
     if _WORKERS > 1 and len(jobs) > 1:
         if prims:  # build the ray-casting BVH here, not in two threads at once
             scene.cast_rays(o3d.core.Tensor(np.array([[0, 0, 0, 0, 0, 1]], dtype=np.float32)))

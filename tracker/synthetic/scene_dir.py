@@ -105,7 +105,12 @@ class SceneTruth:
         shoulder_mm, elbow_mm, wrist_mm, hand_mm: ``(F, 3)`` float64, world mm.
         T_world_thorax: ``(F, 4, 4)`` float64.
         records: the raw per-frame records.
-        meta: everything else in the file (format, units, conventions, fps …).
+        meta: everything else in the file (format, units, conventions, fps …; ``body`` holds the
+            body sizes of an upper-body scene).
+        pronation_deg: ``(F,)`` right forearm pronation (upper-body scenes; else ``None``).
+        left: the left arm of an upper-body scene (else ``None``): ``shoulder_q`` ``(F, 4)``
+            (right-arm convention, mirrored), ``elbow_flexion_deg``, ``pronation_deg`` ``(F,)``,
+            ``shoulder_mm``, ``elbow_mm``, ``wrist_mm``, ``hand_mm`` ``(F, 3)``.
     """
 
     frames: np.ndarray
@@ -118,6 +123,8 @@ class SceneTruth:
     T_world_thorax: np.ndarray
     records: list[dict[str, Any]]
     meta: dict[str, Any]
+    pronation_deg: np.ndarray | None = None
+    left: dict[str, np.ndarray] | None = None
 
     def index(self, frame: int) -> int:
         """Row of ``frame``; ``KeyError`` if the frame has no truth."""
@@ -262,11 +269,13 @@ class SceneDir:
         fps: float,
         merge: bool = True,
         scene_fingerprint: str = "",
+        extra: Mapping[str, Any] | None = None,
     ) -> None:
         """Write ``truth.json`` atomically, merged with the frames already there (new ones win).
 
         ``scene_fingerprint`` (:meth:`armtrack.tracker.synthetic.scene.Scene.fingerprint`) records which scene the
         frames belong to, so that a later render can tell stale frames from finished ones.
+        ``extra`` adds (or replaces) top-level entries, e.g. an upper-body scene's ``body``.
         """
         by_frame: dict[int, Mapping[str, Any]] = {}
         if merge and self.truth_json.is_file():
@@ -283,6 +292,7 @@ class SceneDir:
             "conventions": CONVENTIONS,
             "fps": fps,
             "scene_fingerprint": scene_fingerprint,
+            **(dict(extra) if extra else {}),
             "frames": [by_frame[k] for k in sorted(by_frame)],
         }
         with atomic_write(self.truth_json) as f:
@@ -399,6 +409,25 @@ class SceneDir:
                     [r["T_world_thorax"] for r in recs], dtype=np.float64
                 ).reshape(-1, 4, 4),
             }
+            upper = bool(recs) and all("left_arm" in r for r in recs)
+            if upper:
+                arrays["pronation_deg"] = np.array(
+                    [r["pronation_deg"] for r in recs], dtype=np.float64
+                )
+                la = [r["left_arm"] for r in recs]
+                arrays["left"] = {
+                    "shoulder_q": np.array(
+                        [a["shoulder_quaternion_wxyz"] for a in la], dtype=np.float64
+                    ).reshape(-1, 4),
+                    **{
+                        k: np.array([a[k] for a in la], dtype=np.float64)
+                        for k in ("elbow_flexion_deg", "pronation_deg")
+                    },
+                    **{
+                        k: np.array([a[k] for a in la], dtype=np.float64).reshape(-1, 3)
+                        for k in ("shoulder_mm", "elbow_mm", "wrist_mm", "hand_mm")
+                    },
+                }
         except (KeyError, TypeError, ValueError) as err:
             raise SceneDirError(
                 f"{self.truth_json}: malformed frame record ({type(err).__name__}: {err})"
