@@ -62,7 +62,8 @@ def print_fit_report(model: JointLimitModel, out: Path | None = None) -> None:
     rep = model.fit_report
     fr = rep.get("frames", {})
     t = Table(
-        title=f"fit ({model.method}, {model.side} side, {model.reference} reference)",
+        title=f"fit ({'' if model.joint == 'shoulder' else model.joint + ', '}{model.method}, "
+        f"{model.side} side, {model.reference} reference)",
         show_header=False,
     )
     t.add_column("what", style="bold")
@@ -120,7 +121,20 @@ UnitsOpt = Annotated[
 ]
 SideOpt = Annotated[str, typer.Option("--side", help="Which arm: right or left.")]
 JointOpt = Annotated[
-    str | None, typer.Option("--joint", help="BVH only: the shoulder joint, e.g. RightShoulder.")
+    str | None,
+    typer.Option(
+        "--joint",
+        help="The joint: shoulder (default) or hip. Any other name is taken as the BVH shoulder "
+        "joint (e.g. RightShoulder), as --bvh-joint.",
+    ),
+]
+BvhJointOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--bvh-joint",
+        help="BVH only: the joint at the top of the chain, e.g. RightShoulder or RightHip "
+        "(default: found by name for the side).",
+    ),
 ]
 
 
@@ -148,13 +162,68 @@ def fit_cmd(
         str | None, typer.Option("--method", help="paper or guided (overrides the config).")
     ] = None,
     joint: JointOpt = None,
+    bvh_joint: BvhJointOpt = None,
     threads: ThreadsOption = None,
+    lowpass_hz: Annotated[
+        float | None,
+        typer.Option(
+            "--lowpass-hz",
+            help="Zero-phase Butterworth low-pass cut-off in Hz (default off; 6 is usual for arms).",
+        ),
+    ] = None,
+    lowpass_order: Annotated[
+        int, typer.Option("--lowpass-order", help="Butterworth order (run forward and back).")
+    ] = 2,
+    fill_gaps: Annotated[
+        int,
+        typer.Option("--fill-gaps", help="Interpolate marker gaps of at most N frames (0: off)."),
+    ] = 0,
+    fill_method: Annotated[
+        str, typer.Option("--fill-method", help="Gap interpolation: cubic or linear.")
+    ] = "cubic",
+    gh_centre: Annotated[
+        str | None,
+        typer.Option(
+            "--gh-centre",
+            help="score: replace the shoulder marker by the SCoRE functional glenohumeral centre "
+            "(needs IJ, PX, C7, T8 and --gh-markers).",
+        ),
+    ] = None,
+    gh_markers: Annotated[
+        str | None,
+        typer.Option(
+            "--gh-markers", help="Comma-separated file labels of >= 3 upper-arm markers (SCoRE)."
+        ),
+    ] = None,
+    max_speed: Annotated[
+        float,
+        typer.Option("--max-speed", help="Dropout check: fastest plausible marker speed, mm/s."),
+    ] = 10_000.0,
+    segment_tolerance: Annotated[
+        float,
+        typer.Option(
+            "--segment-tolerance",
+            help="Dropout check: allowed relative change of upper-arm and forearm lengths.",
+        ),
+    ] = 0.2,
 ) -> None:
     """Fit a joint-limit model on range-of-motion trials."""
     from armtrack.limits import workflows as wf
+    from armtrack.limits.io.preprocess import Preprocessing
 
     with user_errors():
         cfg = wf.limits_config(config, set_ or [], method)
+        pre = Preprocessing(
+            max_speed_mm_s=max_speed,
+            segment_tolerance=segment_tolerance,
+            fill_gaps=fill_gaps,
+            fill_method=fill_method,  # type: ignore[arg-type]
+            lowpass_hz=lowpass_hz,
+            lowpass_order=lowpass_order,
+            gh_centre=gh_centre,  # type: ignore[arg-type]
+            gh_markers=tuple(m.strip() for m in (gh_markers or "").split(",") if m.strip()),
+        )
+        pre.check()
         wf.require_output_file(out, "model file", "shoulder_model.json")
         for p in inputs:
             wf.require_input_file(p, "input file")
@@ -167,7 +236,9 @@ def fit_cmd(
                 units=units,
                 side=side,
                 joint=joint,
+                bvh_joint=bvh_joint,
                 progress=show,
+                preprocessing=pre,
             )
         model.save(out)
     print_fit_report(model, out)
@@ -219,6 +290,7 @@ def check_cmd(
     units: UnitsOpt = None,
     side: SideOpt = "right",
     joint: JointOpt = None,
+    bvh_joint: BvhJointOpt = None,
 ) -> None:
     """Check poses against a model: frame,valid,field,distance_deg,reason per frame."""
     from armtrack.limits import workflows as wf
@@ -231,7 +303,13 @@ def check_cmd(
         model = JointLimitModel.load(model_path)
         with status("checking…"):
             rows = wf.check_file(
-                model, poses, markerset=markerset, units=units, side=side, joint=joint
+                model,
+                poses,
+                markerset=markerset,
+                units=units,
+                side=side,
+                joint=joint,
+                bvh_joint=bvh_joint,
             )
         write_rows_csv(target, wf.CHECK_HEADER, rows)
     summary = wf.check_summary(rows)
@@ -307,11 +385,35 @@ def eval_cmd(
     json_out: Annotated[
         Path | None, typer.Option("--json", help="Also write the rows as JSON here.")
     ] = None,
+    data: Annotated[
+        Path | None,
+        typer.Option(
+            "--data",
+            help="A real session (marker file) instead of a truth; more sessions may follow it. "
+            "Cross-validates by time blocks.",
+        ),
+    ] = None,
+    more_sessions: Annotated[
+        list[Path] | None,
+        typer.Argument(
+            metavar="[SESSION]...", help="More session files after --data.", show_default=False
+        ),
+    ] = None,
+    markerset: MarkersetOpt = None,
+    units: UnitsOpt = None,
+    folds: Annotated[int, typer.Option("--folds", help="Time blocks (--data).")] = 5,
+    figure: Annotated[
+        Path | None, typer.Option("--figure", help="Picture of the frames on the model (PNG).")
+    ] = None,
 ) -> None:
-    """Score a model and three baselines against a synthetic subject's truth."""
+    """Score a model and three baselines against a synthetic subject's truth, or (--data) judge
+    it on real sessions without a truth."""
     from armtrack.limits import workflows as wf
     from armtrack.limits.model import JointLimitModel
 
+    if data is not None or more_sessions:
+        _eval_data(model_path, data, more_sessions or [], json_out, markerset, units, folds, figure)
+        return
     with user_errors():
         if json_out is not None:
             wf.require_output_file(json_out, "JSON file", "limits_eval.json")
@@ -322,5 +424,47 @@ def eval_cmd(
         if json_out is not None:
             write_json(json_out, result)
     print_eval_table(result["rows"], title=f"{model_path.name} vs baselines on {truth}")
+    if json_out is not None:
+        stdout().print(f"wrote {json_out}", markup=False)
+
+
+def _eval_data(
+    model_path: Path,
+    data: Path | None,
+    more: list[Path],
+    json_out: Path | None,
+    markerset: str | None,
+    units: str | None,
+    folds: int,
+    figure: Path | None,
+) -> None:
+    """``limits eval MODEL --data SESSION [SESSION ...]``: the truth-free evaluation."""
+    from armtrack.limits import workflows as wf
+    from armtrack.limits.model import JointLimitModel
+    from armtrack.limits.realdata import evaluate_sessions, format_realdata
+
+    with user_errors():
+        if data is None:
+            raise wf.InputError(
+                "session files given without --data; pass --data SESSION [SESSION ...]"
+            )
+        if json_out is not None:
+            wf.require_output_file(json_out, "JSON file", "limits_eval.json")
+        if figure is not None:
+            wf.require_output_file(figure, "figure", "limits_eval.png")
+        sessions = [data, *more]
+        for p in sessions:
+            wf.require_input_file(p, "session file")
+        model = JointLimitModel.load(model_path)
+        with status(f"cross-validating on {len(sessions)} session(s), {folds} time blocks…"):
+            result = evaluate_sessions(
+                model, sessions, markerset=markerset, units=units, folds=folds, figure=figure
+            )
+        result["model"]["path"] = str(model_path)
+        if json_out is not None:
+            write_json(json_out, result)
+    stdout().print(
+        format_realdata(result, title=f"{model_path.name} on real sessions"), markup=False
+    )
     if json_out is not None:
         stdout().print(f"wrote {json_out}", markup=False)

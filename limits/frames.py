@@ -68,8 +68,10 @@ class ShoulderFrames:
         elbow_flexion_deg: ``(frames,)`` float64 for every input frame (NaN where undefined).
         valid: ``(frames,)`` bool.
         reasons: for every input frame, ``""`` when valid, else why it was dropped.
-        reference: ``"isb"`` or ``"lab"``.
+        reference: ``"isb"`` or ``"lab"`` (for the hip also ``"skeleton"``: :mod:`armtrack.limits.joints`).
         side: ``"right"`` or ``"left"`` (left arms are mirrored into the right-arm convention).
+        drop_counts: reason → how many frames were dropped for it.
+        joint: ``"shoulder"`` or ``"hip"`` (whose ``elbow_flexion_deg`` holds the knee flexion).
     """
 
     rotations: torch.Tensor
@@ -81,6 +83,7 @@ class ShoulderFrames:
     reference: str
     side: str
     drop_counts: dict[str, int] = field(default_factory=dict)
+    joint: str = "shoulder"
 
     @property
     def n_frames(self) -> int:

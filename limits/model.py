@@ -90,6 +90,8 @@ class LimitsConfig:
     """Seed of every random choice in the fit."""
     min_elbow_flexion_deg: float = 20.0
     """Frames whose elbow flexion is below this are dropped (twist undefined near a straight arm)."""
+    min_knee_flexion_deg: float = 10.0
+    """Hip models: frames whose knee flexion is below this are dropped (the same reason)."""
     reference: Literal["auto", "isb", "lab"] = "auto"
     """Reference frame: ISB thorax when IJ/PX/C7/T8 are present (auto), or the lab axes."""
     project_margin_deg: float = 3.0
@@ -171,6 +173,7 @@ class JointLimitModel:
         *,
         side: str = "right",
         reference: str = "isb",
+        joint: str = "shoulder",
         provenance: Mapping[str, Any] | None = None,
         extra_report: Mapping[str, Any] | None = None,
         progress: ProgressCallback | None = None,
@@ -244,6 +247,7 @@ class JointLimitModel:
             method=cfg.method,
             boundary_scale=scale,
             project_margin_deg=cfg.project_margin_deg,
+            joint=joint,
             fit_report=report,
             provenance=prov,
             clamp_samples=clamp_samples,
@@ -257,18 +261,33 @@ class JointLimitModel:
         *,
         side: Literal["right", "left"] = "right",
         provenance: Mapping[str, Any] | None = None,
+        joint: str = "shoulder",
     ) -> JointLimitModel:
-        """Shoulder frames from markers (:func:`armtrack.limits.frames_from_markers`), then :meth:`fit`.
+        """The joint's frames from markers, then :meth:`fit`: the shoulder's
+        (:func:`armtrack.limits.frames_from_markers`) or the hip's
+        (:func:`armtrack.limits.joints.hip_frames_from_markers`, ``joint="hip"``).
 
-        Dropped frames (missing markers, straight elbow) are counted in ``fit_report["frames"]``.
+        Dropped frames (missing markers, straight elbow or knee) are counted in
+        ``fit_report["frames"]``.
         """
         cfg = config if isinstance(config, LimitsConfig) else load_config(LimitsConfig, config)
-        frames = frames_from_markers(
-            markers,
-            side=side,
-            reference=cfg.reference,
-            min_elbow_flexion_deg=cfg.min_elbow_flexion_deg,
-        )
+        if joint == "shoulder":
+            frames = frames_from_markers(
+                markers,
+                side=side,
+                reference=cfg.reference,
+                min_elbow_flexion_deg=cfg.min_elbow_flexion_deg,
+            )
+        else:
+            from armtrack.limits.joints import joint_frames
+
+            frames = joint_frames(
+                joint,
+                markers,
+                side=side,
+                reference=cfg.reference,
+                min_flexion_deg=cfg.min_knee_flexion_deg,
+            )
         if frames.quaternions.shape[0] == 0:
             raise ValueError(f"no usable frames: {frames.report()['dropped_by_reason']}")
         return cls.fit(
@@ -276,6 +295,7 @@ class JointLimitModel:
             cfg,
             side=side,
             reference=frames.reference,
+            joint=joint,
             provenance=provenance,
             extra_report={"frames": frames.report()},
         )

@@ -34,6 +34,7 @@ __all__ = [
     "CLAMP_DECIMALS",
     "FORMAT",
     "FRAME_CONVENTION",
+    "FRAME_CONVENTIONS",
     "SCHEMA_VERSION",
     "ModelFileError",
     "model_arguments",
@@ -49,6 +50,14 @@ FRAME_CONVENTION = (
     "shoulder->elbow, a2 = normal of the shoulder-elbow-wrist plane (elbow hinge axis), a3 = a1 x a2) "
     "in the reference frame; ISB thorax: X forward, Y up, Z right; left arms mirrored to the right"
 )
+#: The frame convention per joint, written into each model file.
+FRAME_CONVENTIONS = {
+    "shoulder": FRAME_CONVENTION,
+    "hip": "quaternion (w, x, y, z), real part first; rotation of the thigh frame (ISB femur axes: "
+    "y knee->hip centre, z = normal of the hip-knee-ankle plane (knee hinge axis, right), x = y x z "
+    "forward) in the reference frame; ISB pelvis (Wu 2002): X forward, Y up, Z right; skeleton: Z "
+    "left->right hip centre, Y towards the root; left hips mirrored to the right",
+}
 CLAMP_DECIMALS = 6  # clamp samples are stored rounded to 1e-6 chart units (radians for rotvec)
 _POINTS_SLOT = "@@armtrack-clamp-sample-rows@@"  # placeholder that write_model() fills with rows
 
@@ -69,7 +78,7 @@ def model_to_dict(model: JointLimitModel) -> dict[str, Any]:
         "joint": model.joint,
         "side": model.side,
         "reference": model.reference,
-        "frame_convention": FRAME_CONVENTION,
+        "frame_convention": FRAME_CONVENTIONS.get(model.joint, FRAME_CONVENTION),
         "units": {
             "chart": "radians (rotvec) or sin(angle/2) (vector)",
             "distance": "degrees",
@@ -177,6 +186,9 @@ def model_arguments(d: object, source: str = "model") -> dict[str, Any]:
         side = d["side"]
         if side not in ("right", "left"):
             raise ValueError(f"side must be 'right' or 'left', got {side!r}")
+        joint = str(d.get("joint", "shoulder"))
+        if joint not in FRAME_CONVENTIONS:
+            raise ValueError(f"joint must be one of {', '.join(FRAME_CONVENTIONS)}, got {joint!r}")
         return {
             "field": blobs,
             "chart": chart,
@@ -185,7 +197,7 @@ def model_arguments(d: object, source: str = "model") -> dict[str, Any]:
             "method": str(d.get("method", "unknown")),
             "boundary_scale": float(d["boundary_scale_per_rad"]),
             "project_margin_deg": float(d.get("project_margin_deg", 2.0)),
-            "joint": str(d.get("joint", "shoulder")),
+            "joint": joint,
             "fit_report": d.get("fit_report", {}),
             "provenance": d.get("provenance", {}),
             "clamp_samples": read_clamp_samples(d.get("clamp_samples")),

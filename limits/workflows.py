@@ -23,6 +23,7 @@ if TYPE_CHECKING:  # heavy imports happen inside the functions
     import torch
 
     from armtrack.limits.field_fit import ProgressCallback
+    from armtrack.limits.io.preprocess import Preprocessing
     from armtrack.limits.model import JointLimitModel, LimitsConfig
     from armtrack.limits.synth import SubjectROM
 
@@ -127,10 +128,14 @@ def _check_side(side: str) -> Side:
 
 
 def model_min_flexion(model: JointLimitModel) -> float:
-    """The elbow-flexion threshold (degrees) the model was fitted with (20 if unrecorded)."""
+    """The elbow-flexion threshold (degrees) the model was fitted with (20 if unrecorded); for a
+    hip model the knee-flexion threshold (10 if unrecorded)."""
     cfg = model.provenance.get("config", {})
+    key, default = (
+        ("min_knee_flexion_deg", 10.0) if model.joint == "hip" else ("min_elbow_flexion_deg", 20.0)
+    )
     try:
-        return float(cfg.get("min_elbow_flexion_deg", 20.0))
+        return float(cfg.get(key, default))
     except (TypeError, ValueError, AttributeError):
         return 20.0
 
@@ -147,15 +152,23 @@ def fit_files(
     side: str = "right",
     joint: str | None = None,
     progress: ProgressCallback | None = None,
+    preprocessing: Preprocessing | None = None,
+    bvh_joint: str | None = None,
 ) -> JointLimitModel:
-    """Read marker files, compute shoulder frames of each, and fit one model on all of them.
+    """Read marker files, compute the joint's frames of each, and fit one model on all of them.
 
     Args:
         inputs: marker files (``.csv``, ``.c3d``, ``.trc``, ``.bvh``); their frames are pooled.
         config: the fit's settings (default :class:`armtrack.limits.LimitsConfig`).
-        markerset, units, joint, side: how to read the files (see :func:`armtrack.limits.io.read_markers`).
+        markerset, units, side: how to read the files (see :func:`armtrack.limits.io.read_markers`).
+        joint: ``"shoulder"`` (default) or ``"hip"`` (:mod:`armtrack.limits.joints`); another
+            name is the BVH shoulder joint, as ``bvh_joint``.
+        bvh_joint: BVH only: the joint at the top of the chain (``RightShoulder``, ``RightHip``).
         progress: called once per fitting round with a :class:`armtrack.limits.field_fit.FitProgress`
             (the fitted model is the same with or without it).
+        preprocessing: dropout check, gap filling, low-pass and functional centre applied to each
+            file's markers (:mod:`armtrack.limits.io.preprocess`; default: the dropout check only).
+            Frames with a dropout are left out and counted as ``"marker dropout (...)"``.
 
     Returns:
         The fitted model; ``fit_report["frames"]`` has frames in / used / dropped by reason (all
@@ -169,26 +182,34 @@ def fit_files(
     import torch
 
     from armtrack.fileio import sha256_file
-    from armtrack.limits.frames import frames_from_markers
-    from armtrack.limits.io import read_markers
+    from armtrack.limits.io.preprocess import Preprocessing, read_session_frames
+    from armtrack.limits.joints import resolve_joint
     from armtrack.limits.model import JointLimitModel, LimitsConfig
 
     cfg = config if config is not None else LimitsConfig()
     if not inputs:
         raise InputError("no input files; pass one or more marker files (.csv, .c3d, .trc, .bvh)")
     side_ = _check_side(side)
+    anatomical, bvh_joint = resolve_joint(joint, bvh_joint)
     paths = [require_input_file(p, "input file") for p in inputs]
+    pre = preprocessing if preprocessing is not None else Preprocessing()
+    pre.check()
     quats, per_input, refs = [], [], {}
     total: dict[str, Any] = {"frames": 0, "used": 0, "dropped": 0, "dropped_by_reason": {}}
     for path in paths:
-        data = read_markers(path, markerset=markerset, units=units, joint=joint, side=side_)
-        frames = frames_from_markers(
-            data.markers,
-            side=side_,
-            reference=cfg.reference,
-            min_elbow_flexion_deg=cfg.min_elbow_flexion_deg,
-        )
-        rep = frames.report()
+        if anatomical == "hip":
+            frames, data, rep = _hip_session_frames(path, cfg, markerset, units, side_, bvh_joint)
+        else:
+            frames, data, rep = read_session_frames(
+                path,
+                markerset=markerset,
+                units=units,
+                joint=bvh_joint,
+                side=side_,
+                reference=cfg.reference,
+                min_elbow_flexion_deg=cfg.min_elbow_flexion_deg,
+                preprocessing=pre,
+            )
         refs[str(path)] = frames.reference
         quats.append(frames.quaternions)
         per_input.append(
@@ -201,6 +222,7 @@ def fit_files(
                 "reference": frames.reference,
                 "source_units": data.source_units,
                 "labels": data.labels,
+                "preprocessing": rep["preprocessing"],
             }
         )
         total["frames"] += rep["frames"]
@@ -231,19 +253,50 @@ def fit_files(
         cfg,
         side=side_,
         reference=reference,
+        joint=anatomical,
         provenance={
             "command": "armtrack limits fit",
             "inputs": [{"path": p["path"], "sha256": p["sha256"]} for p in per_input],
             "read_options": {
                 "markerset": markerset,
                 "units": units,
-                "joint": joint,
+                "joint": joint if anatomical == "shoulder" else anatomical,
+                **({} if anatomical == "shoulder" else {"bvh_joint": bvh_joint}),
                 "side": side_,
+                "preprocessing": pre.to_dict() if anatomical == "shoulder" else None,
             },
         },
         extra_report={"frames": total, "inputs": per_input},
         progress=progress,
     )
+
+
+def _hip_session_frames(
+    path: Path,
+    cfg: LimitsConfig,
+    markerset: str | None,
+    units: str | None,
+    side: Side,
+    bvh_joint: str | None,
+) -> tuple[Any, Any, dict[str, Any]]:
+    """A file's hip frames, the markers as read, and the frames' report (no preprocessing: the
+    dropout checks and functional centres of :mod:`armtrack.limits.io.preprocess` are the arm's)."""
+    from armtrack.limits.io import read_markers
+    from armtrack.limits.joints import joint_frames, joint_reading
+
+    how = joint_reading(path, "hip", markerset=markerset, side=side, bvh_joint=bvh_joint)
+    data = read_markers(path, units=units, side=side, **how)
+    try:
+        frames = joint_frames(
+            "hip",
+            data.markers,
+            side=side,
+            reference=cfg.reference,
+            min_flexion_deg=cfg.min_knee_flexion_deg,
+        )
+    except ValueError as err:
+        raise InputError(f"{path}: {err}") from None
+    return frames, data, {**frames.report(), "preprocessing": None}
 
 
 # ----------------------------------------------------------------------------------------- check
@@ -257,6 +310,7 @@ def check_file(
     units: str | None = None,
     side: str = "right",
     joint: str | None = None,
+    bvh_joint: str | None = None,
 ) -> list[tuple[object, ...]]:
     """Rows ``(frame, valid, field, distance_deg, reason)`` (:data:`CHECK_HEADER`) for every
     frame of a poses file.
@@ -266,23 +320,33 @@ def check_file(
     taken as the shoulder rotation in the model's reference frame; a marker file goes through
     :func:`armtrack.limits.frames_from_markers` with the model's reference and elbow-flexion threshold.
 
+    The model's joint decides which frames are computed; ``joint`` (``"shoulder"``/``"hip"``,
+    or a BVH shoulder joint name as in :func:`fit_files`) must agree with it.
+
     Raises:
-        InputError: the model is for another side, the poses file is unreadable, or its markers
-            cannot give the model's reference frame.
+        InputError: the model is for another side or joint, the poses file is unreadable, or its
+            markers cannot give the model's reference frame.
     """
     import torch
 
-    from armtrack.limits.frames import frames_from_markers
     from armtrack.limits.io import read_poses
+    from armtrack.limits.joints import joint_frames, joint_reading, resolve_joint
 
     side_ = _check_side(side)
+    asked, bvh_joint = resolve_joint(joint, bvh_joint)
+    if joint is not None and asked != model.joint:
+        raise InputError(
+            f"the model is for the {model.joint} joint but --joint is {asked}; pass --joint "
+            f"{model.joint}, or fit a {asked} model (armtrack limits fit --joint {asked})"
+        )
     if side_ != model.side:
         raise InputError(
             f"the model is for the {model.side} side but --side is {side_}; pass --side {model.side} "
             f"to check {model.side}-arm poses, or fit a {side_} model (armtrack limits fit --side {side_})"
         )
     path = require_input_file(poses_path, "poses file")
-    poses = read_poses(path, markerset=markerset, units=units, joint=joint, side=side_)
+    how = joint_reading(path, model.joint, markerset=markerset, side=side_, bvh_joint=bvh_joint)
+    poses = read_poses(path, units=units, side=side_, **how)
     frame_numbers = [int(f) for f in poses.frame_numbers]
     n = len(frame_numbers)
     reasons = [""] * n
@@ -292,15 +356,23 @@ def check_file(
         q = torch.as_tensor(poses.quaternions, dtype=torch.float64)
     elif poses.markers is not None:
         try:
-            frames = frames_from_markers(
+            frames = joint_frames(
+                model.joint,
                 poses.markers.markers,
                 side=side_,
-                reference=model.reference,  # type: ignore[arg-type]
-                min_elbow_flexion_deg=model_min_flexion(model),
+                reference="auto" if model.reference == "skeleton" else model.reference,  # type: ignore[arg-type]
+                min_flexion_deg=model_min_flexion(model),
             )
+            if frames.reference != model.reference:
+                raise ValueError(
+                    f"the markers give the {frames.reference} reference frame, not the model's"
+                )
         except ValueError as err:
             hint = (
-                "the model was fitted in the ISB thorax frame: map IJ, PX, C7, T8 in the "
+                "the model was fitted in the ISB pelvis frame: map RASIS, LASIS, RPSIS, LPSIS in "
+                "the --markerset"
+                if model.reference == "isb" and model.joint == "hip"
+                else "the model was fitted in the ISB thorax frame: map IJ, PX, C7, T8 in the "
                 "--markerset, or check with a model fitted on lab-frame data"
                 if model.reference == "isb"
                 else f"the model was fitted in the {model.reference} reference frame"
@@ -308,6 +380,10 @@ def check_file(
             raise InputError(f"{poses_path}: {err} ({hint})") from None
         reasons = list(frames.reasons)
         q[frames.frame_index] = frames.quaternions
+        if model.joint == "shoulder":  # dropouts are not judged, as they are not fitted
+            from armtrack.limits.io.preprocess import dropout_reasons, model_preprocessing
+
+            reasons = dropout_reasons(poses.markers, reasons, model_preprocessing(model))
     ok = torch.tensor([r == "" for r in reasons], dtype=torch.bool)
     valid: list[bool] = []
     field: list[float] = []
@@ -392,6 +468,13 @@ def evaluate_model(
     if not d.is_dir():
         raise InputError(
             f"{d}: truth folder not found; write one with `armtrack limits synth -o {d}`"
+        )
+    if model.joint != "shoulder":
+        raise InputError(
+            f"the model is of the {model.joint} joint, but a synthetic truth exists only for the "
+            f"shoulder (armtrack limits synth writes a right shoulder); a {model.joint} model "
+            f"cannot be scored against a truth — check it on recordings instead "
+            f"(armtrack limits check)"
         )
     files = load_synthetic_subject(d)
     if model.side != "right":

@@ -1,7 +1,11 @@
 """Marker sets: which of a file's labels make our markers (:func:`apply_markerset`).
 
-A marker set is a YAML mapping (loaded with ``yaml.safe_load``) from our marker names
-(``shoulder``, ``elbow``, ``wrist``, ``neck``, ``IJ``, ``PX``, ``C7``, ``T8``) to file labels::
+A marker set is a YAML mapping (loaded with ``yaml.safe_load``) from our marker names to file
+labels. The names are per joint (:data:`JOINT_MARKERS`): for the shoulder ``shoulder``,
+``elbow``, ``wrist``, ``neck``, ``IJ``, ``PX``, ``C7``, ``T8``; for the hip (:data:`HIP_MARKERS`)
+the pelvis landmarks ``RASIS``, ``LASIS``, ``RPSIS``, ``LPSIS``, the hip joint centres ``RHJC``,
+``LHJC`` (optional with the ASIS/PSIS: a regression estimates them), ``pelvis`` (a point of the
+pelvis above the hip centres, for skeletons without pelvis markers), ``knee`` and ``ankle``::
 
     shoulder: RSHO
     elbow: [RELB_lat, RELB_med]   # a list means the midpoint of those markers
@@ -9,13 +13,16 @@ A marker set is a YAML mapping (loaded with ``yaml.safe_load``) from our marker 
     left: {wrist: LWRA}
 
 Top-level names apply to both sides; a ``right:`` / ``left:`` section adds to (and overrides)
-them. Any other key is an error naming the key.
+them. Any other key is an error naming the key. One file may hold several joints' entries: a
+set is resolved for one joint (``load_markerset(..., joint="hip")``) and keeps only that joint's
+names, so a recording needs only the labels of the joint being read.
 
 Matching a label: subject prefixes are ignored (``Subject:RELB`` and ``TakeoMonday:RELB`` both
 match ``RELB``: the part after the last ``:``); when no label matches exactly, a unique
 case-insensitive match is used. A midpoint is NaN in a frame where any of its markers is missing.
 
-Built-in sets (``limits/data/<name>.yaml``): ``isb``, ``cmu``, ``pose2sim``, ``pyomeca``.
+Built-in sets (``configs/markersets/<name>.yaml``): ``isb``, ``cmu``, ``cmu_bvh``, ``pose2sim``,
+``pyomeca``.
 Reading a file of any format under a marker set is :func:`armtrack.limits.io.read_markers`.
 """
 
@@ -35,6 +42,8 @@ from armtrack.resources import config_file
 
 __all__ = [
     "BUILTIN_MARKERSETS",
+    "HIP_MARKERS",
+    "JOINT_MARKERS",
     "LabelledPoints",
     "MarkerSet",
     "apply_markerset",
@@ -43,8 +52,18 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-#: Names of the marker sets shipped in ``limits/data``.
-BUILTIN_MARKERSETS = ("isb", "cmu", "pose2sim", "pyomeca")
+#: Names of the marker sets shipped in ``configs/markersets``.
+BUILTIN_MARKERSETS = ("isb", "cmu", "cmu_bvh", "pose2sim", "pyomeca")
+
+#: Our marker names for the hip: pelvis landmarks (ISB, Wu et al. 2002), hip joint centres, a
+#: pelvis point for skeletons, and the knee and ankle of the side read.
+HIP_MARKERS = ("RASIS", "LASIS", "RPSIS", "LPSIS", "RHJC", "LHJC", "pelvis", "knee", "ankle")
+
+#: Our marker names per joint (a marker set resolved for a joint keeps only these).
+JOINT_MARKERS: dict[str, tuple[str, ...]] = {"shoulder": OUR_MARKERS, "hip": HIP_MARKERS}
+
+_KNOWN = tuple(dict.fromkeys((*OUR_MARKERS, *HIP_MARKERS)))
+_NEEDS = {"shoulder": "shoulder, elbow and wrist", "hip": "knee, ankle and the pelvis markers"}
 
 _SIDES = ("right", "left")
 
@@ -56,10 +75,12 @@ class MarkerSet:
     Attributes:
         name: where it came from (a built-in's name, a file path, or ``"<mapping>"``).
         entries: our name → one or more file labels (several: their midpoint).
+        optional: our names that may be absent from a file (skipped instead of an error).
     """
 
     name: str
     entries: dict[str, list[str]]
+    optional: tuple[str, ...] = ()
 
 
 def _labels_of(value: object, where: str, key: str) -> list[str]:
@@ -82,24 +103,28 @@ def _entries(section: object, where: str, prefix: str = "") -> dict[str, list[st
     for key, value in section.items():
         if prefix == "" and key in _SIDES:
             continue
-        if key not in OUR_MARKERS:
+        if key not in _KNOWN:
             raise MarkerFileError(
                 f"{where}: unknown key '{prefix}{key}'; expected our marker names "
-                f"({', '.join(OUR_MARKERS)}) or right:/left: sections"
+                f"({', '.join(_KNOWN)}) or right:/left: sections"
             )
         out[key] = _labels_of(value, where, f"{prefix}{key}")
     return out
 
 
 def load_markerset(
-    markerset: str | Path | Mapping[str, object], *, side: Literal["right", "left"] = "right"
+    markerset: str | Path | Mapping[str, object] | MarkerSet,
+    *,
+    side: Literal["right", "left"] = "right",
+    joint: str = "shoulder",
 ) -> MarkerSet:
-    """Resolve a marker set for one side.
+    """Resolve a marker set for one side and one joint.
 
     Args:
-        markerset: a built-in name (``"isb"``, ``"cmu"``, ``"pose2sim"``, ``"pyomeca"``), a YAML
-            file path, or the mapping itself.
+        markerset: a built-in name (:data:`BUILTIN_MARKERSETS`), a YAML file path, the mapping
+            itself, or an already resolved :class:`MarkerSet` (returned unchanged).
         side: which ``right:`` / ``left:`` section to use (top-level entries apply to both).
+        joint: whose names to keep (:data:`JOINT_MARKERS`: ``"shoulder"`` or ``"hip"``).
 
     Returns:
         :class:`MarkerSet`.
@@ -113,6 +138,10 @@ def load_markerset(
     """
     if side not in _SIDES:
         raise ValueError(f"side: expected 'right' or 'left', got {side!r}")
+    if joint not in JOINT_MARKERS:
+        raise ValueError(f"joint: expected one of {', '.join(JOINT_MARKERS)}, got {joint!r}")
+    if isinstance(markerset, MarkerSet):
+        return markerset
     if isinstance(markerset, Mapping):
         name, data = "<mapping>", markerset
     else:
@@ -145,9 +174,10 @@ def load_markerset(
             sec = _entries(data[s], where, prefix=f"{s}.")
             if s == side:
                 entries.update(sec)
+    entries = {k: v for k, v in entries.items() if k in JOINT_MARKERS[joint]}
     if not entries:
         raise MarkerFileError(
-            f"{where}: no markers for side {side!r}; map at least shoulder, elbow and wrist"
+            f"{where}: no markers for side {side!r} ({joint}); map at least {_NEEDS[joint]}"
         )
     return MarkerSet(name=name, entries=entries)
 
@@ -208,6 +238,8 @@ def apply_markerset(raw: LabelledPoints, markerset: MarkerSet | None) -> MarkerD
         for label in wanted:
             i, why = _find(label, raw.labels)
             if i is None:
+                if ours in (() if direct else markerset.optional) and "ambiguous" not in why:
+                    continue
                 if not direct or "ambiguous" in why:
                     missing.append(f"{why} (for {ours})")
             else:

@@ -67,7 +67,8 @@ def _nothing_under(folder: Path, name: str) -> None:
     [
         ({"reference": "lab"}, ("lab reference frame", "ISB thorax frame", "IJ, PX, C7, T8")),
         ({"side": "left"}, ("left-side model", "--side right")),
-        ({"joint": "elbow"}, ("elbow joint", "shoulder model")),
+        ({"joint": "hip"}, ("hip joint", "shoulder model")),
+        ({"joint": "elbow"}, ("joint must be one of shoulder, hip",)),
     ],
 )
 def test_track_refuses_a_model_that_does_not_fit(model_path, tmp_path, changes, needles) -> None:  # type: ignore[no-untyped-def]
