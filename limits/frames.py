@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import math
 from collections import Counter
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -101,12 +101,13 @@ class ShoulderFrames:
         }
 
 
-def _unit(v: torch.Tensor, eps: float) -> tuple[torch.Tensor, torch.Tensor]:
+def unit_and_norm(v: torch.Tensor, eps: float) -> tuple[torch.Tensor, torch.Tensor]:
     n = torch.linalg.vector_norm(v, dim=-1, keepdim=True)
     return v / n.clamp_min(eps), n[..., 0]
 
 
-def _marker(markers: Mapping[str, object], name: str, n: int | None) -> torch.Tensor:
+def marker_array(markers: Mapping[str, object], name: str, n: int | None) -> torch.Tensor:
+    """``markers[name]`` as a checked ``(frames, 3)`` float64 tensor (``n`` frames if given)."""
     t = as_float_tensor(markers[name], f"markers[{name!r}]", dtype=torch.float64)
     check_last_dims(t, f"markers[{name!r}]", (3,), "marker positions, one row per frame")
     if t.ndim != 2:
@@ -128,6 +129,45 @@ def mirror_markers(markers: Mapping[str, object], lateral_axis: int = 2) -> dict
     return out
 
 
+def gather_markers(
+    markers: Mapping[str, object],
+    names: Sequence[str],
+    *,
+    side: str,
+    lateral_axis: int,
+    label: Callable[[str], str] = str,
+) -> tuple[dict[str, torch.Tensor], list[str], torch.Tensor]:
+    """The markers ``names`` as ``(frames, 3)`` float64 (left sides mirrored into the right-side
+    convention), with the frames where any is missing.
+
+    Returns:
+        ``(markers, reasons, missing)``: the checked markers; per frame ``""`` or ``"missing
+        marker NAME"`` (the first missing one, named by ``label``); a ``(frames,)`` bool mask.
+
+    Raises:
+        ValueError: a marker that is not ``(frames, 3)``, or frame counts that differ.
+    """
+    n = None
+    mk: dict[str, torch.Tensor] = {}
+    for name in names:
+        mk[name] = marker_array(markers, name, n)
+        n = mk[name].shape[0]
+    if side == "left":
+        # Any reflection of the whole scene works with ISB (the thorax frame is rebuilt from the
+        # reflected markers, so the result is the mirror image across the thorax's sagittal
+        # plane); in the lab frame the reflection must be across the lab's sagittal plane.
+        mk = mirror_markers(mk, lateral_axis)
+    n = int(n or 0)
+    reasons = [""] * n
+    missing = torch.zeros(n, dtype=torch.bool)
+    for name in names:
+        bad = ~torch.isfinite(mk[name]).all(-1)
+        for i in torch.nonzero(bad & ~missing).flatten().tolist():
+            reasons[i] = f"missing marker {label(name)}"
+        missing |= bad
+    return mk, reasons, missing
+
+
 def thorax_frame(
     ij: torch.Tensor, px: torch.Tensor, c7: torch.Tensor, t8: torch.Tensor
 ) -> torch.Tensor:
@@ -137,10 +177,10 @@ def thorax_frame(
     """
     eps = 1e-9
     upper, lower = 0.5 * (ij + c7), 0.5 * (px + t8)
-    y, ny = _unit(upper - lower, eps)
+    y, ny = unit_and_norm(upper - lower, eps)
     n = torch.linalg.cross(c7 - ij, lower - ij, dim=-1)
     z = n - (n * y).sum(-1, keepdim=True) * y
-    z, nz = _unit(z, eps)
+    z, nz = unit_and_norm(z, eps)
     x = torch.linalg.cross(y, z, dim=-1)
     frame = torch.stack((x, y, z), dim=-1)
     bad = (ny < eps) | (nz < eps)
@@ -200,32 +240,16 @@ def frames_from_markers(
     use_isb = has_thorax and reference != "lab"
 
     names = list(REQUIRED_MARKERS) + (list(THORAX_MARKERS) if use_isb else [])
-    n = None
-    mk: dict[str, torch.Tensor] = {}
-    for name in names:
-        mk[name] = _marker(markers, name, n)
-        n = mk[name].shape[0]
-    if side == "left":
-        # Any reflection of the whole scene works with ISB (the thorax frame is rebuilt from the
-        # reflected markers, so the result is the mirror image across the thorax's sagittal
-        # plane); in the lab frame the reflection must be across the lab's sagittal plane.
-        mk = mirror_markers(mk, lateral_axis)
-    n = int(n or 0)
-    reasons = [""] * n
-    missing_mask = torch.zeros(n, dtype=torch.bool)
-    for name in names:
-        bad = ~torch.isfinite(mk[name]).all(-1)
-        for i in torch.nonzero(bad & ~missing_mask).flatten().tolist():
-            reasons[i] = f"missing marker {name}"
-        missing_mask |= bad
+    mk, reasons, missing_mask = gather_markers(markers, names, side=side, lateral_axis=lateral_axis)
+    n = len(reasons)
 
     s, e, w = mk["shoulder"], mk["elbow"], mk["wrist"]
     eps = 1e-9
-    a1, n_upper = _unit(e - s, eps)
-    fore, n_fore = _unit(w - e, eps)
+    a1, n_upper = unit_and_norm(e - s, eps)
+    fore, n_fore = unit_and_norm(w - e, eps)
     cos_flex = (a1 * fore).sum(-1).clamp(-1.0, 1.0)
     flex_deg = torch.rad2deg(torch.acos(cos_flex))
-    a2, n_normal = _unit(torch.linalg.cross(a1, fore, dim=-1), eps)
+    a2, n_normal = unit_and_norm(torch.linalg.cross(a1, fore, dim=-1), eps)
     a3 = torch.linalg.cross(a1, a2, dim=-1)
     rot = torch.stack((a1, a2, a3), dim=-1)
 

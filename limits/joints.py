@@ -56,10 +56,9 @@ import torch
 from armtrack.errors import InputError
 from armtrack.limits.frames import (
     ShoulderFrames,
-    _marker,
-    _unit,
     frames_from_markers,
-    mirror_markers,
+    gather_markers,
+    unit_and_norm,
 )
 from armtrack.limits.io.markerset import HIP_MARKERS, MarkerSet, load_markerset
 from armtrack.limits.rotations import matrix_to_quaternion
@@ -114,9 +113,9 @@ def pelvis_frame(
 ) -> torch.Tensor:
     """ISB pelvis frames ``(..., 3, 3)`` (columns X forward, Y up, Z right) from ``(..., 3)``
     markers; degenerate frames (coincident or collinear markers) come back as NaN."""
-    z, nz = _unit(rasis - lasis, _EPS)
+    z, nz = unit_and_norm(rasis - lasis, _EPS)
     fwd = 0.5 * (rasis + lasis) - 0.5 * (rpsis + lpsis)
-    x, nx = _unit(fwd - (fwd * z).sum(-1, keepdim=True) * z, _EPS)
+    x, nx = unit_and_norm(fwd - (fwd * z).sum(-1, keepdim=True) * z, _EPS)
     y = torch.linalg.cross(z, x, dim=-1)
     frame = torch.stack((x, y, z), dim=-1)
     bad = (nz < _EPS) | (nx < _EPS)
@@ -128,9 +127,9 @@ def skeleton_pelvis_frame(
 ) -> torch.Tensor:
     """Pelvis frames ``(..., 3, 3)`` (X forward, Y up, Z right) from the two hip centres and a
     pelvis point above them (a skeleton's root); NaN where degenerate."""
-    z, nz = _unit(rhjc - lhjc, _EPS)
+    z, nz = unit_and_norm(rhjc - lhjc, _EPS)
     up = pelvis - 0.5 * (rhjc + lhjc)
-    y, ny = _unit(up - (up * z).sum(-1, keepdim=True) * z, _EPS)
+    y, ny = unit_and_norm(up - (up * z).sum(-1, keepdim=True) * z, _EPS)
     x = torch.linalg.cross(y, z, dim=-1)
     frame = torch.stack((x, y, z), dim=-1)
     bad = (nz < _EPS) | (ny < _EPS)
@@ -252,21 +251,14 @@ def hip_frames_from_markers(
             f"markers: missing {', '.join(missing)} for the {side} hip (have: {have}); map your "
             f"labels to {', '.join(HIP_MARKERS)} with a marker set (--markerset)"
         )
-    n = None
-    mk: dict[str, torch.Tensor] = {}
-    for name in names:
-        mk[name] = _marker(markers, name, n)
-        n = mk[name].shape[0]
-    if side == "left":
-        mk = mirror_markers(mk, lateral_axis)
-    n = int(n or 0)
-    reasons = [""] * n
-    gone = torch.zeros(n, dtype=torch.bool)
-    for name in names:
-        bad = ~torch.isfinite(mk[name]).all(-1)
-        for i in torch.nonzero(bad & ~gone).flatten().tolist():
-            reasons[i] = f"missing marker {_SWAP.get(name, name) if side == 'left' else name}"
-        gone |= bad
+    mk, reasons, gone = gather_markers(
+        markers,
+        names,
+        side=side,
+        lateral_axis=lateral_axis,
+        label=(lambda m: _SWAP.get(m, m)) if side == "left" else str,
+    )
+    n = len(reasons)
 
     if ref == "isb":
         pel = pelvis_frame(*(mk[m] for m in PELVIS_MARKERS))
@@ -278,10 +270,10 @@ def hip_frames_from_markers(
         mk[centre] if centre is not None else hip_centres(*(mk[m] for m in PELVIS_MARKERS), hjc)[0]
     )
     knee, ankle = mk["knee"], mk["ankle"]
-    y, n_thigh = _unit(hip - knee, _EPS)
-    shank, n_shank = _unit(ankle - knee, _EPS)
+    y, n_thigh = unit_and_norm(hip - knee, _EPS)
+    shank, n_shank = unit_and_norm(ankle - knee, _EPS)
     flex_deg = torch.rad2deg(torch.acos((-y * shank).sum(-1).clamp(-1.0, 1.0)))
-    z, n_normal = _unit(torch.linalg.cross(y, shank, dim=-1), _EPS)
+    z, n_normal = unit_and_norm(torch.linalg.cross(y, shank, dim=-1), _EPS)
     x = torch.linalg.cross(y, z, dim=-1)
     rot = pel.transpose(-1, -2) @ torch.stack((x, y, z), dim=-1)
     bad_pelvis = ~torch.isfinite(pel).all(dim=(-1, -2))

@@ -364,56 +364,27 @@ def plot_sessions(
     planes_deg: tuple[float, ...] = (0.0, 90.0, 180.0, -90.0),
     plane_window_deg: float = 20.0,
 ) -> Path:
-    """Real frames on slices of the model's valid set: elevation × twist at planes of elevation.
-
-    Each panel is one plane ``φ``: the model's valid set filled (blue) and the frames ``q``
-    ``(n, 4)`` within ``plane_window_deg`` of ``φ`` as dots, green where ``accepted`` ``(n,)`` (the
-    held-out fit accepted them), red where not. Returns ``path`` (a PNG, written atomically).
-    """
+    """Real frames on slices of the model's valid set (:func:`armtrack.limits.figures.plot_slices`):
+    the frames ``q`` ``(n, 4)`` within ``plane_window_deg`` of each plane, green where
+    ``accepted`` ``(n,)`` (the fit on the other time blocks accepted them), red where not."""
     import torch
 
-    from armtrack.limits.figures import _PLANE_NAMES
-    from armtrack.limits.rotations import compose_swing_twist, decompose_swing_twist
-    from armtrack.plotting import pyplot, save_png
+    from armtrack.limits.figures import plot_slices
 
-    plt = pyplot()
-    s_th, s_ph, s_tw = decompose_swing_twist(q)
     ok = accepted.to(torch.bool)
-    th = torch.linspace(0.0, 180.0, 91, dtype=torch.float64)
-    tw = torch.linspace(-180.0, 180.0, 145, dtype=torch.float64)
-    g_th, g_tw = torch.meshgrid(th, tw, indexing="ij")
-    fig, axes = plt.subplots(1, len(planes_deg), figsize=(4.2 * len(planes_deg), 4.4), sharey=True)
-    axes = list(axes) if len(planes_deg) > 1 else [axes]
-    ext = (-180.0, 180.0, 0.0, 180.0)
-    for ax, ph in zip(axes, planes_deg, strict=True):
-        inside = model.contains(compose_swing_twist(g_th, torch.full_like(g_th, ph), g_tw))
-        ax.imshow(
-            inside.to(torch.float64).numpy(),
-            origin="lower",
-            extent=ext,
-            aspect="auto",
-            cmap="Blues",
-            vmin=0.0,
-            vmax=1.6,
-            interpolation="nearest",
-        )
-        d = torch.remainder(s_ph - ph + 180.0, 360.0) - 180.0
-        near = d.abs() <= plane_window_deg
-        for sel, colour in ((near & ok, "tab:green"), (near & ~ok, "tab:red")):
-            ax.scatter(s_tw[sel].numpy(), s_th[sel].numpy(), s=3, c=colour, alpha=0.6, lw=0)
-        ax.set_title(
-            f"plane {ph:+.0f}° ({_PLANE_NAMES.get(ph, '')}): {int((near & ok).sum())} accepted, "
-            f"{int((near & ~ok).sum())} rejected",
-            fontsize=9,
-        )
-        ax.set_xlabel("twist τ (°, > 0 external)")
-        ax.set_xlim(ext[0], ext[1])
-        ax.set_ylim(ext[2], ext[3])
-    axes[0].set_ylabel("elevation θ (°)")
-    fig.suptitle(
-        f"model valid set (blue, {model.method}) and real frames within ±{plane_window_deg:g}° of "
-        f"the plane: green accepted, red rejected by the fit on the other time blocks",
-        fontsize=10,
+    return plot_slices(
+        model,
+        path,
+        q,
+        [(ok, "tab:green"), (~ok, "tab:red")],
+        planes_deg=planes_deg,
+        plane_window_deg=plane_window_deg,
+        count=lambda _, sel: f": {int(sel[0].sum())} accepted, {int(sel[1].sum())} rejected",
+        dot_size=3.0,
+        dot_alpha=0.6,
+        title=(
+            f"model valid set (blue, {model.method}) and real frames within "
+            f"±{plane_window_deg:g}° of the plane: green accepted, red rejected by the fit on the "
+            "other time blocks"
+        ),
     )
-    fig.tight_layout()
-    return save_png(fig, path, dpi=110, tight=False)
