@@ -4,7 +4,7 @@ The method of Herda, Urtasun, Fua and Hanson ("An Automatic Method for Determini
 Field Boundaries for Ball-and-Socket Joint Limits"): range-of-motion markers → shoulder frames →
 a sign-consistent quaternion field → boundary points → an implicit surface of blobby spherical
 primitives, which answers whether an orientation is humanly possible, how far it is from the
-boundary, a differentiable penalty and the closest valid orientation.
+boundary, a differentiable penalty and a nearby valid orientation (``project``).
 
 Quaternions are (w, x, y, z), real part first, shape ``(..., 4)``; ``q`` and ``-q`` are the same
 rotation and every query answers the same for both.
