@@ -24,6 +24,7 @@ COMMAND_MODULES = (
     "armtrack.tracker.cli.track",
     "armtrack.tracker.cli.batch",
     "armtrack.tracker.cli.serve",
+    "armtrack.tracker.cli.calib",
 )
 
 app = typer.Typer(
