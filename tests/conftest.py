@@ -16,7 +16,9 @@ settings.register_profile(
     derandomize=True,
     suppress_health_check=[HealthCheck.too_slow],
 )
-settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "armtrack"))
+_PROFILE = os.environ.get("HYPOTHESIS_PROFILE", "armtrack")
+# "fuzz" is registered and loaded by tests/fuzz/conftest.py (the long fuzzing run).
+settings.load_profile("armtrack" if _PROFILE == "fuzz" else _PROFILE)
 
 REPO = Path(__file__).resolve().parents[1]
 REALDATA = REPO.parent / "shared" / "realdata"

@@ -111,7 +111,10 @@ def parse_bvh(path: str | Path) -> BvhSkeleton:
 
     def nums(k: int, count: int) -> list[float]:
         try:
-            return [float(tokens[k + i][1]) for i in range(count)]
+            out = [float(tokens[k + i][1]) for i in range(count)]
+            if not np.isfinite(out).all():
+                raise ValueError
+            return out
         except (IndexError, ValueError):
             ln = tokens[min(k, len(tokens) - 1)][0]
             raise _err(path, ln, f"expected {count} numbers") from None
@@ -195,6 +198,8 @@ def parse_bvh(path: str | Path) -> BvhSkeleton:
         if tokens[k][1].lower() != "frames:":
             raise ValueError
         n_frames = int(tokens[k + 1][1])
+        if n_frames < 0:
+            raise ValueError
         if [t.lower() for _, t in tokens[k + 2 : k + 4]] != ["frame", "time:"]:
             raise ValueError
         frame_time = float(tokens[k + 4][1])
@@ -213,8 +218,10 @@ def parse_bvh(path: str | Path) -> BvhSkeleton:
         motion = np.asarray(body, dtype=np.float64).reshape(n_frames, n_ch)
     except ValueError:
         raise MarkerFileError(f"{path}: MOTION holds values that are not numbers") from None
-    if frame_time <= 0:
-        raise _err(path, tokens[k + 4][0], f"Frame Time must be positive, got {frame_time}")
+    if not np.isfinite(motion).all():
+        raise MarkerFileError(f"{path}: MOTION holds values that are not finite numbers (nan, inf)")
+    if not (np.isfinite(frame_time) and 1e-9 < frame_time < 1e9):
+        raise _err(path, tokens[k + 4][0], f"Frame Time must be a positive number of seconds, got {frame_time}")
     return BvhSkeleton(
         names=names,
         parents=np.asarray(parents, dtype=np.int64),
@@ -298,6 +305,10 @@ def read_bvh_points(path: str | Path, *, units: str = "m") -> LabelledPoints:
 
 def _points(skel: BvhSkeleton, path: Path, units: str, scale: float) -> LabelledPoints:
     pos = bvh_forward_kinematics(skel) * scale
+    if not np.isfinite(pos).all():
+        raise MarkerFileError(
+            f"{path}: joint positions overflow (OFFSET or position channels too large for {units})"
+        )
     return LabelledPoints(
         labels=list(skel.names),
         points=pos,

@@ -66,10 +66,12 @@ def read_c3d_points(path: str | Path, *, units: str | None = None) -> LabelledPo
 
     Returns:
         :class:`armtrack.limits.io.markerset.LabelledPoints` with ``points`` ``(frames, points, 3)`` in mm,
-        frame numbers counted from the header's first frame.
+        frame numbers counted from the header's first frame; ``rate_hz`` ``None`` when
+        ``POINT:RATE`` is missing or not a positive number.
 
     Raises:
-        MarkerFileError: the file cannot be parsed, has no points, or an unknown unit.
+        MarkerFileError: the file cannot be parsed, has no points or infinite ones, or an unknown
+            unit.
     """
     path = Path(path)
     try:
@@ -113,8 +115,18 @@ def read_c3d_points(path: str | Path, *, units: str | None = None) -> LabelledPo
     if res is not None and np.shape(res) == (1, n_points, n_frames):
         xyz[np.transpose(np.asarray(res)[0]) < 0] = np.nan
     xyz *= scale
+    if np.isinf(xyz).any():
+        raise MarkerFileError(
+            f"{path}: the 3-D points hold infinite values (a corrupt file, or a wrong POINT:UNITS)"
+        )
     rate = _param(group, "RATE")
-    rate_hz = float(np.asarray(rate).reshape(-1)[0]) if rate is not None else None
+    try:
+        rate_hz = float(np.asarray(rate).reshape(-1)[0]) if rate is not None else None
+    except (TypeError, ValueError):
+        rate_hz = float("nan")
+    if rate_hz is not None and not (np.isfinite(rate_hz) and rate_hz > 0):
+        log.warning("%s: POINT:RATE is %r, not a rate; treating it as unknown", path, rate)
+        rate_hz = None
     first = int(c["header"]["points"].get("first_frame", 0))
     declared = _header_frames(path)
     if declared is not None and declared != n_frames:

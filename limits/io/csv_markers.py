@@ -229,6 +229,10 @@ def read_markers_csv(path: str | Path, *, units: Literal["mm", "m"] = "mm") -> M
         text = path.read_text(encoding="utf-8-sig")
     except FileNotFoundError:
         raise MarkerFileError(f"{path}: file not found; check the path") from None
+    except UnicodeDecodeError as err:
+        raise MarkerFileError(
+            f"{path}: not UTF-8 text ({err.reason} at byte {err.start}); save it as UTF-8"
+        ) from None
     rows = [r for r in csv.reader(text.splitlines())]
     # Keep line numbers: drop only fully blank lines, remembering where each row came from.
     numbered = [(i + 1, r) for i, r in enumerate(rows) if any(c.strip() for c in r)]
@@ -252,7 +256,7 @@ def read_markers_csv(path: str | Path, *, units: Literal["mm", "m"] = "mm") -> M
         cell = row[0].strip()
         try:
             fv = float(cell)
-            if not math.isfinite(fv) or fv != round(fv):
+            if not math.isfinite(fv) or fv != round(fv) or abs(fv) > 2**62:
                 raise ValueError
             frames[j] = int(fv)
         except ValueError:
@@ -277,6 +281,12 @@ def read_markers_csv(path: str | Path, *, units: Literal["mm", "m"] = "mm") -> M
     _duplicate_frames(path, frames, [line for line, _ in numbered[1:]])
     ours = [_OURS_FOLDED.get(name.casefold(), name) for name in names]
     markers = {name: data[:, 3 * k : 3 * k + 3] * scale for k, name in enumerate(ours)}
+    for name, v in markers.items():
+        if np.isinf(v).any():
+            raise MarkerFileError(
+                f"{path}: marker {name!r} has values too large for numbers once converted from "
+                f"{units} to mm; check the cells and the unit (--units)"
+            )
     log.debug("read %d frames of %d markers from %s", n, len(names), path)
     return MarkerData(
         markers=markers,

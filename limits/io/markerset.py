@@ -156,7 +156,12 @@ def load_markerset(
                     f"{path}: marker set not found; pass a built-in name "
                     f"({', '.join(BUILTIN_MARKERSETS)}) or the path of a YAML file"
                 )
-            name, text = str(path), path.read_text(encoding="utf-8")
+            try:
+                name, text = str(path), path.read_text(encoding="utf-8")
+            except UnicodeDecodeError as err:
+                raise MarkerFileError(
+                    f"{path}: not UTF-8 text ({err.reason} at byte {err.start}); save it as UTF-8"
+                ) from None
         try:
             data = yaml.safe_load(text)
         except yaml.YAMLError as err:

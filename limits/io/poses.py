@@ -67,11 +67,18 @@ def _first_row(path: Path) -> list[str] | None:
                     return [c.strip().lower() for c in row]
     except FileNotFoundError:
         raise MarkerFileError(f"{path}: file not found; check the path") from None
+    except UnicodeDecodeError as err:
+        raise MarkerFileError(f"{path}: not UTF-8 text ({err.reason} at byte {err.start}); save it as UTF-8") from None
     return None
 
 
 def _read_quaternions(path: Path) -> Poses:
-    text = path.read_text(encoding="utf-8-sig")
+    try:
+        text = path.read_text(encoding="utf-8-sig")
+    except UnicodeDecodeError as err:
+        raise MarkerFileError(
+            f"{path}: not UTF-8 text ({err.reason} at byte {err.start}); save it as UTF-8"
+        ) from None
     rows = list(csv.reader(text.splitlines()))
     numbered = [(i + 1, r) for i, r in enumerate(rows) if any(c.strip() for c in r)]
     body = numbered[1:]
@@ -87,7 +94,7 @@ def _read_quaternions(path: Path) -> Poses:
         cells = [c.strip() for c in row]
         try:
             fv = float(cells[0])
-            if not math.isfinite(fv) or fv != round(fv):
+            if not math.isfinite(fv) or fv != round(fv) or abs(fv) > 2**62:
                 raise ValueError
         except ValueError:
             raise MarkerFileError(

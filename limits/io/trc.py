@@ -55,7 +55,7 @@ def read_trc_points(path: str | Path, *, units: str | None = None) -> LabelledPo
         :class:`armtrack.limits.io.markerset.LabelledPoints`, ``points`` ``(frames, markers, 3)`` in mm.
 
     Raises:
-        MarkerFileError: the header lines are not those of a TRC file, a cell is not a number,
+        MarkerFileError: the header lines are not those of a TRC file, a cell is not a finite number,
             or a row has more values than there are markers; the message names the line.
 
     Example:
@@ -103,7 +103,9 @@ def read_trc_points(path: str | Path, *, units: str | None = None) -> LabelledPo
     for key in ("datarate", "camerarate"):
         try:
             rate_hz = float(info[key])
-            break
+            if math.isfinite(rate_hz) and rate_hz > 0:
+                break
+            rate_hz = None
         except (KeyError, ValueError):
             continue
     label_row = rows[3]
@@ -118,7 +120,7 @@ def read_trc_points(path: str | Path, *, units: str | None = None) -> LabelledPo
     n_m = len(labels)
     try:
         declared = int(float(info.get("nummarkers", n_m)))
-    except ValueError:
+    except (ValueError, OverflowError):
         declared = n_m
     if declared != n_m:
         log.warning(
@@ -138,7 +140,7 @@ def read_trc_points(path: str | Path, *, units: str | None = None) -> LabelledPo
             )
         try:
             fv = float(cells[0])
-            if not math.isfinite(fv):
+            if not math.isfinite(fv) or abs(fv) > 2**62:
                 raise ValueError
         except ValueError:
             raise MarkerFileError(
@@ -149,6 +151,8 @@ def read_trc_points(path: str | Path, *, units: str | None = None) -> LabelledPo
             if cell:
                 try:
                     vec[c] = float(cell)
+                    if math.isinf(vec[c]):
+                        raise ValueError
                 except ValueError:
                     raise MarkerFileError(
                         f"{path}, line {ln}, column {c + 3} ({labels[c // 3]} {'XYZ'[c % 3]}): "
@@ -159,7 +163,7 @@ def read_trc_points(path: str | Path, *, units: str | None = None) -> LabelledPo
     n = len(frames)
     try:
         declared_frames = int(float(info.get("numframes", n)))
-    except ValueError:
+    except (ValueError, OverflowError):
         declared_frames = n
     if declared_frames != n:
         log.warning(
@@ -169,6 +173,11 @@ def read_trc_points(path: str | Path, *, units: str | None = None) -> LabelledPo
             n,
         )
     pts = (np.stack(data) if data else np.zeros((0, 3 * n_m))).reshape(n, n_m, 3) * scale
+    if np.isinf(pts).any():
+        raise MarkerFileError(
+            f"{path}: values too large for numbers once converted from {unit} to mm; check the "
+            f"cells and the unit (Units, or --units)"
+        )
     return LabelledPoints(
         labels=labels,
         points=pts,

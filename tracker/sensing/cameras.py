@@ -530,12 +530,17 @@ def read_calibration(path: str | Path) -> Rig:
             node = fs.getNode(key)
             if node.empty():
                 raise CalibrationError(f"{path}: key {key!r} missing")
-            m = node.mat()
+            try:
+                m = node.mat()
+            except cv2.error:
+                m = None
             if m is None:
                 raise CalibrationError(
                     f"{path}: key {key!r} is not a matrix (expected shape {' or '.join(map(str, shapes))})"
                 )
             m = np.asarray(m, dtype=np.float64)
+            if not np.isfinite(m).all():
+                raise CalibrationError(f"{path}: key {key!r} holds values that are not finite")
             if m.shape not in shapes:
                 raise CalibrationError(
                     f"{path}: key {key!r} has shape {m.shape}, expected {' or '.join(map(str, shapes))}"

@@ -40,6 +40,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from armtrack.errors import InputError
 from armtrack.fileio import atomic_write
 from armtrack.tracker.sensing.cameras import CalibrationError, Rig, read_calibration
 
@@ -76,7 +77,7 @@ CONVENTIONS = {
 }
 
 
-class SceneDirError(ValueError):
+class SceneDirError(InputError):
     """A scene folder's file that is missing, unreadable or malformed; the message names the path."""
 
 
