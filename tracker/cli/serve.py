@@ -2,6 +2,9 @@
 
     armtrack serve [--host 127.0.0.1] [--port 8000] [--limits [NAME=]MODEL.json ...]
                    [--config TRACK.yaml] [--max-request-mb 64] [--threads 1] [--workers N]
+                   [--token-file TOKENS] [--session-ttl-s 3600] [--session-idle-s 600]
+                   [--max-sessions 64] [--max-sessions-per-client 8] [--shutdown-timeout-s 60]
+                   [--max-limits-mb MB] [--max-session-mb 1] [--fit-timeout-s S]
 
 Serves joint-limit queries (``/v1/limits/check``, ``/v1/limits/project``) against the models
 given with ``--limits`` (repeatable; the name defaults to the file's stem; the first is the
@@ -9,6 +12,12 @@ default model) and tracking sessions (``/v1/sessions``) with the TrackConfig of 
 the base of every session. The API is described at ``/docs`` and ``/openapi.json``; see
 :mod:`armtrack.tracker.service`. ``--threads`` (default 1) sets torch's and OpenCV's threads: each
 concurrent fit then uses one core; ``--workers`` is how many frames are fitted at once.
+
+Security: every endpoint but ``/healthz`` needs ``Authorization: Bearer <token>`` when a token
+is set (``$ARMTRACK_TOKEN`` or ``--token-file``); without one the server listens on loopback
+only. Access logs are JSON lines on stderr (``--no-access-log`` to silence). On SIGINT/SIGTERM
+uvicorn stops accepting connections and waits up to ``--shutdown-timeout-s`` for running
+requests (fits included) to answer.
 """
 
 from __future__ import annotations
@@ -18,7 +27,14 @@ from typing import Annotated
 
 import typer
 
-__all__ = ["check_port", "parse_limits_specs", "register", "serve"]
+__all__ = [
+    "check_port",
+    "enable_access_log",
+    "parse_limits_specs",
+    "register",
+    "serve",
+    "service_tokens",
+]
 
 
 def parse_limits_specs(specs: list[str]) -> dict[str, Path]:
@@ -84,11 +100,68 @@ def serve(
     log_level: Annotated[
         str, typer.Option("--log-level", help="uvicorn log level (info, warning, ...).")
     ] = "info",
+    token_file: Annotated[
+        Path | None,
+        typer.Option(
+            "--token-file",
+            help="Bearer tokens, one per line (or NAME:TOKEN); default: $ARMTRACK_TOKEN. "
+            "Required to listen on a non-loopback address.",
+        ),
+    ] = None,
+    max_sessions_per_client: Annotated[
+        int,
+        typer.Option("--max-sessions-per-client", help="Open sessions per client.", min=1),
+    ] = 8,
+    session_ttl_s: Annotated[
+        float, typer.Option("--session-ttl-s", help="Session lifetime, seconds.", min=1.0)
+    ] = 3600.0,
+    session_idle_s: Annotated[
+        float, typer.Option("--session-idle-s", help="Session idle timeout, seconds.", min=1.0)
+    ] = 600.0,
+    access_log: Annotated[
+        bool,
+        typer.Option("--access-log/--no-access-log", help="One JSON line per request on stderr."),
+    ] = True,
+    max_limits_mb: Annotated[
+        float | None,
+        typer.Option(
+            "--max-limits-mb",
+            help="Largest limits/check and limits/project body in MiB (default: --max-request-mb).",
+            min=0.01,
+        ),
+    ] = None,
+    max_session_mb: Annotated[
+        float,
+        typer.Option("--max-session-mb", help="Largest POST /v1/sessions body in MiB.", min=0.01),
+    ] = 1.0,
+    fit_timeout_s: Annotated[
+        float | None,
+        typer.Option(
+            "--fit-timeout-s",
+            help="A frame's fit budget in seconds (504 beyond, the session unchanged); "
+            "default: none.",
+            min=0.001,
+        ),
+    ] = None,
+    shutdown_timeout_s: Annotated[
+        float,
+        typer.Option(
+            "--shutdown-timeout-s",
+            help="On SIGINT/SIGTERM, wait this long for running requests (fits) to finish.",
+            min=0.0,
+        ),
+    ] = 60.0,
 ) -> None:
     """Serve joint-limit queries and tracking sessions over HTTP (see /docs)."""
     from armtrack.cli_support import fail, stderr, user_errors
 
     with user_errors():
+        tokens = service_tokens(token_file)
+        if not tokens and not _is_loopback(host):
+            fail(
+                f"--host {host}: refusing to listen on a non-loopback address without a token; "
+                "set ARMTRACK_TOKEN or pass --token-file"
+            )
         specs = parse_limits_specs(list(limits or []))
         for spec, path in zip(limits or [], specs.values(), strict=True):
             if not path.is_file():  # before the heavy imports: a typo fails at once
@@ -101,16 +174,81 @@ def serve(
         app = create_app(
             specs,
             cfg,
-            int(max_request_mb * 1024 * 1024),
+            _mib(max_request_mb),
             max_sessions=max_sessions,
             fit_workers=workers,
             threads=threads,
+            tokens=tokens,
+            max_sessions_per_client=max_sessions_per_client,
+            session_ttl_s=session_ttl_s,
+            session_idle_s=session_idle_s,
+            max_limits_bytes=None if max_limits_mb is None else _mib(max_limits_mb),
+            max_session_bytes=min(_mib(max_session_mb), _mib(max_request_mb)),
+            fit_timeout_s=fit_timeout_s,
         )
     import uvicorn
 
+    if access_log:
+        enable_access_log()
     names = ", ".join(specs) or "none (sessions track without limits)"
-    stderr().print(f"armtrack serve: models {names}; http://{host}:{port}/docs", markup=False)
-    uvicorn.run(app, host=host, port=port, log_level=log_level)
+    auth = "bearer token" if tokens else "none (loopback only)"
+    stderr().print(
+        f"armtrack serve: models {names}; authentication {auth}; http://{host}:{port}/docs",
+        markup=False,
+    )
+    uvicorn.run(
+        app,
+        host=host,
+        port=port,
+        log_level=log_level,
+        access_log=False,  # uvicorn's would log query strings; ours is the JSON access log
+        timeout_graceful_shutdown=shutdown_timeout_s,
+    )
+
+
+def _mib(mb: float) -> int:
+    return max(1024, int(mb * 1024 * 1024))
+
+
+def _is_loopback(host: str) -> bool:
+    from armtrack.tracker.service.security import is_loopback
+
+    return is_loopback(host)
+
+
+def service_tokens(token_file: Path | None) -> dict[str, str]:
+    """The accepted bearer tokens, ``{token: client name}``: those of ``token_file``, else
+    ``$ARMTRACK_TOKEN`` (one unnamed token), else none.
+
+    Raises:
+        InputError: an unreadable token file, or a bad token (the message never shows it).
+    """
+    import os
+
+    from armtrack.tracker.service.security import TOKEN_ENV, parse_tokens, read_token_file
+
+    if token_file is not None:
+        return read_token_file(token_file)
+    env = os.environ.get(TOKEN_ENV, "").strip()
+    return parse_tokens(env, f"${TOKEN_ENV}") if env else {}
+
+
+def enable_access_log() -> None:
+    """Send the service's JSON access log (logger ``armtrack.tracker.service.access``) to
+    stderr, one line per request."""
+    import logging
+    import sys
+
+    from armtrack.tracker.service.security import ACCESS_LOGGER
+
+    logger = logging.getLogger(ACCESS_LOGGER)
+    if not any(getattr(h, "_armtrack_access", False) for h in logger.handlers):
+        handler = logging.StreamHandler(sys.stderr)
+        handler.setFormatter(logging.Formatter("%(message)s"))
+        handler._armtrack_access = True  # type: ignore[attr-defined]
+        logger.addHandler(handler)
+    logger.setLevel(logging.INFO)
+    logger.propagate = False
 
 
 def check_port(host: str, port: int) -> None:

@@ -26,6 +26,7 @@ Endpoints:
   name) or JSON ``{"images": {camera: base64}}``; ``frame`` (required, increasing) and optional
   ``T_world_thorax`` → ``{"pose": FramePose dict, "cloud_points", "timings_s"}``.
 * ``GET /v1/sessions/{id}`` (frames so far, last pose), ``DELETE /v1/sessions/{id}``.
+  An expired session answers 410, an unknown one 404.
 
 Choices:
 
@@ -37,8 +38,29 @@ Choices:
   :mod:`armtrack.tracker.service.schemas` document them in OpenAPI. A body without ``Content-Type`` is
   read as JSON. For big limit batches, raw float32 (``application/octet-stream``) skips the
   JSON encode and parse on both ends, which are most of the time of a 10,000-quaternion check.
-* **Size limit** (413): on ``Content-Length`` before reading, and counted while streaming for
-  chunked bodies (``--max-request-mb``, default 64).
+* **Size limits** (413, naming the path's limit and its option): on ``Content-Length`` before
+  reading, and counted while streaming for chunked bodies; per endpoint — frames
+  ``--max-request-mb`` (64), limit queries ``--max-limits-mb`` (the same), session creation
+  ``--max-session-mb`` (1).
+* **Authentication** (:mod:`armtrack.tracker.service.security`): with a token
+  (``ARMTRACK_TOKEN`` or ``--token-file``, lines ``TOKEN`` or ``NAME:TOKEN``) every path but
+  ``/healthz`` needs ``Authorization: Bearer <token>`` (401 with ``WWW-Authenticate: Bearer``);
+  compared in constant time, never logged. Without a token ``armtrack serve`` listens on
+  loopback only. A request's client is ``token:NAME`` for a named token, else its address.
+* **Session lifetimes**: a session expires ``--session-ttl-s`` (3600) after creation or
+  ``--session-idle-s`` (600) after its last request, checked on access and by a sweep every
+  30 s; an expired id answers 410, one never created (or deleted) 404. A session fitting a
+  frame never expires mid-fit. At most ``--max-sessions`` (64) in all and
+  ``--max-sessions-per-client`` (8) per client: 429 with ``Retry-After`` (seconds until the
+  earliest idle session that would make room expires; 30 when all are busy).
+* **Fit budget**: ``--fit-timeout-s`` (default none): a frame fitted longer answers 504 and
+  the session stays as it was; the session takes its next frame once the abandoned thread
+  ends (:mod:`armtrack.tracker.service.budget`).
+* **Access log**: one JSON line per request on the logger ``armtrack.tracker.service.access``
+  (time, method, route template, status, duration_ms, client, session) — no headers, query
+  strings or bodies; ``armtrack serve`` writes it to stderr (``--no-access-log``).
+* **Shutdown**: on SIGINT/SIGTERM uvicorn stops accepting connections and waits up to
+  ``--shutdown-timeout-s`` (60) for running requests, fits included, to answer.
 * **Concurrency**: big parses and model queries run in a thread pool; frames are fitted in a
   pool of ``fit_workers`` threads, one frame of a session at a time (an :class:`asyncio.Lock`
   per session), so the event loop keeps answering (``/healthz`` included) during fits.

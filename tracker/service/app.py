@@ -9,8 +9,10 @@ from __future__ import annotations
 import asyncio
 import gc
 import logging
+import math
 import os
-from collections.abc import Mapping
+import time
+from collections.abc import Callable, Mapping
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import asynccontextmanager
 from pathlib import Path
@@ -31,6 +33,7 @@ from armtrack.limits.model import JointLimitModel
 from armtrack.limits.rotations import geodesic_angle, quaternion_to_matrix
 from armtrack.tracker.fitting.sequence import TrackConfig
 from armtrack.tracker.service import schemas as S
+from armtrack.tracker.service.budget import fit_under_budget
 from armtrack.tracker.service.http import (
     BodySizeLimit,
     doc_body,
@@ -52,6 +55,7 @@ from armtrack.tracker.service.parse import (
     loads_object,
     parse_octet_stream,
 )
+from armtrack.tracker.service.security import AccessLog, BearerAuth
 from armtrack.tracker.service.sessions import SessionStore, build_session
 
 __all__ = ["DEFAULT_MAX_REQUEST_BYTES", "create_app", "load_models"]
@@ -60,6 +64,8 @@ log = logging.getLogger(__name__)
 
 #: Default request size limit: 64 MiB (a 4-camera frame-set of 640×480 PNGs is about 2 MiB).
 DEFAULT_MAX_REQUEST_BYTES = 64 * 1024 * 1024
+#: Default body limit of ``POST /v1/sessions``: 1 MiB (a calibration is a few kB).
+DEFAULT_MAX_SESSION_BYTES = 1024 * 1024
 _LOOKUP_WARM_BATCH = 50_000  # JointLimitModel builds its contains() lookup grid at this size
 
 
@@ -78,7 +84,7 @@ def load_models(models: Mapping[str, JointLimitModel | str | Path]) -> dict[str,
 
 
 _ERRORS: dict[int | str, dict[str, Any]] = {
-    c: {"model": S.ErrorResponse} for c in (400, 404, 409, 413, 415, 422, 429, 500)
+    c: {"model": S.ErrorResponse} for c in (400, 401, 404, 409, 410, 413, 415, 422, 429, 500, 504)
 }
 
 
@@ -100,6 +106,15 @@ def create_app(
     fit_workers: int | None = None,
     threads: int | None = None,
     warm_lookup: bool = True,
+    tokens: Mapping[str, str] | None = None,
+    max_sessions_per_client: int | None = 8,
+    session_ttl_s: float = 3600.0,
+    session_idle_s: float = 600.0,
+    sweep_interval_s: float = 30.0,
+    clock: Callable[[], float] = time.monotonic,
+    max_limits_bytes: int | None = None,
+    max_session_bytes: int | None = None,
+    fit_timeout_s: float | None = None,
 ) -> FastAPI:
     """Build the tracking service's FastAPI app.
 
@@ -110,8 +125,15 @@ def create_app(
         track_config: the base TrackConfig of every session (default ``TrackConfig()``);
             sessions apply their ``config`` overrides over it.
         max_request_bytes: larger request bodies get 413 (checked on ``Content-Length`` and
-            while streaming).
-        max_sessions: open sessions allowed at once (429 beyond).
+            while streaming); the limit of frames and of the paths below left ``None``.
+        max_limits_bytes: the body limit of ``/v1/limits/check`` and ``/v1/limits/project``
+            (``None``: ``max_request_bytes``).
+        max_session_bytes: the body limit of ``POST /v1/sessions`` (``None``: 1 MiB, at most
+            ``max_request_bytes``).
+        fit_timeout_s: a frame whose fit runs longer answers 504 and leaves the session as it
+            was (``None``: no limit). The fit's thread runs on until the fit ends (Python
+            cannot stop it) and the session accepts its next frame after that.
+        max_sessions: open sessions allowed at once, all clients together (429 beyond).
         fit_workers: frames fitted at the same time (worker threads; default: CPU count, at
             most 4). Frames of one session are always fitted one after another.
         threads: set torch's intra-op threads and OpenCV's threads to this (process-wide);
@@ -119,13 +141,40 @@ def create_app(
             sessions then use one core each instead of fighting over all of them.
         warm_lookup: build each model's ``contains`` lookup grid now (a second or two per
             model), so that limit checks of any batch size use it.
+        tokens: bearer tokens accepted, ``{token: client name}`` (name ``""``: clients are
+            told apart by address); ``None`` or empty: no authentication (loopback use only —
+            ``armtrack serve`` refuses other addresses without a token). ``/healthz`` is open.
+        max_sessions_per_client: open sessions per client identity (``None``: no cap but
+            ``max_sessions``).
+        session_ttl_s: a session's lifetime, seconds (410 after).
+        session_idle_s: a session's idle timeout, seconds (410 after).
+        sweep_interval_s: how often expired sessions are dropped in the background, seconds.
+        clock: monotonic seconds for the session lifetimes (injectable for tests).
 
     Raises:
         ModelFileError: a model path cannot be loaded.
         ValueError: a bad limit or count.
     """
-    if max_request_bytes < 1024:
-        raise ValueError(f"max_request_bytes: expected at least 1024, got {max_request_bytes}")
+    limits_bytes = max_request_bytes if max_limits_bytes is None else max_limits_bytes
+    session_bytes = (
+        min(max_request_bytes, DEFAULT_MAX_SESSION_BYTES)
+        if max_session_bytes is None
+        else max_session_bytes
+    )
+    for name, v in (
+        ("max_request_bytes", max_request_bytes),
+        ("max_limits_bytes", limits_bytes),
+        ("max_session_bytes", session_bytes),
+    ):
+        if v < 1024:
+            raise ValueError(f"{name}: expected at least 1024, got {v}")
+    if fit_timeout_s is not None and not (math.isfinite(fit_timeout_s) and fit_timeout_s > 0):
+        raise ValueError(f"fit_timeout_s: expected a positive number or None, got {fit_timeout_s}")
+    body_routes = {
+        "/v1/limits/check": (int(limits_bytes), "--max-limits-mb"),
+        "/v1/limits/project": (int(limits_bytes), "--max-limits-mb"),
+        "/v1/sessions": (int(session_bytes), "--max-session-mb"),
+    }
     loaded = load_models(models)
     base_cfg = TrackConfig() if track_config is None else track_config
     if threads is not None:
@@ -140,7 +189,15 @@ def create_app(
         for m in loaded.values():
             m.contains(ident)
     workers = int(fit_workers or min(4, os.cpu_count() or 1))
-    store = SessionStore(max_sessions)
+    if not (math.isfinite(sweep_interval_s) and sweep_interval_s > 0):
+        raise ValueError(f"sweep_interval_s: expected a positive number, got {sweep_interval_s}")
+    store = SessionStore(
+        max_sessions,
+        per_client=max_sessions_per_client,
+        ttl_s=session_ttl_s,
+        idle_s=session_idle_s,
+        clock=clock,
+    )
     executor = ThreadPoolExecutor(
         max_workers=workers, thread_name_prefix="armtrack-fit", initializer=set_threads
     )
@@ -153,9 +210,19 @@ def create_app(
         # body (50,000 objects for 10,000 quaternions) triggers do not rescan it.
         gc.collect()
         gc.freeze()
-        yield
-        executor.shutdown(wait=False, cancel_futures=True)
-        gc.unfreeze()
+
+        async def sweep_forever() -> None:
+            while True:
+                await asyncio.sleep(sweep_interval_s)
+                store.sweep()
+
+        sweeper = asyncio.create_task(sweep_forever())
+        try:
+            yield
+        finally:
+            sweeper.cancel()
+            executor.shutdown(wait=False, cancel_futures=True)
+            gc.unfreeze()
 
     app = FastAPI(
         title="armtrack tracking service",
@@ -164,11 +231,15 @@ def create_app(
         lifespan=lifespan,
     )
     app.state.models, app.state.sessions, app.state.executor = loaded, store, executor
-    app.add_middleware(BodySizeLimit, limit=max_request_bytes)
+    app.add_middleware(BodySizeLimit, limit=max_request_bytes, routes=body_routes)
+    app.add_middleware(BearerAuth, tokens=tokens)  # before the body is read
+    app.add_middleware(AccessLog)  # outermost: it logs the 401s and 413s too
 
     @app.exception_handler(ServiceError)
     async def _on_service_error(request: Request, exc: ServiceError) -> Response:
-        return error_response(exc.status, exc.message)
+        response = error_response(exc.status, exc.message)
+        response.headers.update(exc.headers)
+        return response
 
     @app.exception_handler(RequestValidationError)
     async def _on_validation_error(request: Request, exc: RequestValidationError) -> Response:
@@ -249,6 +320,11 @@ def create_app(
                 "default_model": next(iter(loaded), None),
                 "sessions": len(store),
                 "max_request_bytes": max_request_bytes,
+                "body_limits": {
+                    **{p: n for p, (n, _) in body_routes.items()},
+                    "/v1/sessions/{session_id}/frames": max_request_bytes,
+                },
+                "fit_timeout_s": fit_timeout_s,
                 "torch_threads": torch.get_num_threads(),
                 "fit_workers": workers,
             }
@@ -351,7 +427,8 @@ def create_app(
         session = await run_in_threadpool(
             build_session, req, set(req.model_fields_set), loaded, base_cfg
         )
-        store.add(session)
+        store.add(session, getattr(request.state, "client", ""))
+        request.state.session = session.id
         from armtrack.config import config_to_dict
 
         return json_response(
@@ -476,16 +553,9 @@ def create_app(
         if isinstance(frame_raw, bool) or not isinstance(frame_raw, int) or frame_raw < 0:
             raise ServiceError(422, f"frame: expected a non-negative integer, got {frame_raw!r}")
         T = None if T_raw is None else as_transform(T_raw, "T_world_thorax")
-        loop = asyncio.get_running_loop()
-        async with session.lock:
-            frame = session.next_frame(frame_raw)
-            session.busy = True
-            try:
-                result = await loop.run_in_executor(
-                    executor, session.fit_frame, frame, points, files, T
-                )
-            finally:
-                session.busy = False
+        result = await fit_under_budget(
+            session, store, executor, frame_raw, (points, files, T), fit_timeout_s
+        )
         return json_response(result)
 
     def openapi() -> dict[str, Any]:

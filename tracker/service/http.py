@@ -39,22 +39,37 @@ class _BodyTooLarge(Exception):
 
 
 class BodySizeLimit:
-    """ASGI middleware: 413 for bodies over ``limit`` bytes — at once from ``Content-Length``,
-    else while streaming (chunked bodies are counted as they arrive)."""
+    """ASGI middleware: 413 for bodies over the path's limit — at once from ``Content-Length``,
+    else while streaming (chunked bodies are counted as they arrive).
 
-    def __init__(self, app: _ASGI, limit: int) -> None:
+    Args:
+        app: the wrapped ASGI app.
+        limit: bytes, for every path not in ``routes`` (``--max-request-mb``).
+        routes: exact path → ``(limit bytes, the option that sets it)``.
+    """
+
+    def __init__(
+        self, app: _ASGI, limit: int, routes: Mapping[str, tuple[int, str]] | None = None
+    ) -> None:
         self.app, self.limit = app, int(limit)
+        self.routes = {p: (int(n), opt) for p, (n, opt) in (routes or {}).items()}
 
-    def _message(self, size: str) -> bytes:
+    def limit_for(self, path: str) -> tuple[int, str]:
+        """(the body limit in bytes of ``path``, the ``armtrack serve`` option setting it)."""
+        return self.routes.get(path, (self.limit, "--max-request-mb"))
+
+    @staticmethod
+    def _message(size: str, path: str, limit: int, option: str) -> bytes:
         return json.dumps(
             {
-                "detail": f"request body too large ({size}); the limit is {self.limit} bytes "
-                "(armtrack serve --max-request-mb); send fewer or smaller items per request"
+                "detail": f"request body too large ({size}); the limit of {path} is {limit} "
+                f"bytes (armtrack serve {option}); send fewer or smaller items per request"
             }
         ).encode()
 
-    async def _reply_413(self, send: _ASGI, size: str) -> None:
-        body = self._message(size)
+    async def _reply_413(self, send: _ASGI, size: str, path: str) -> None:
+        limit, option = self.limit_for(path)
+        body = self._message(size, path, limit, option)
         await send(
             {
                 "type": "http.response.start",
@@ -74,8 +89,10 @@ class BodySizeLimit:
             return
         headers = dict(scope.get("headers") or [])
         length = headers.get(b"content-length")
-        if length is not None and length.strip().isdigit() and int(length) > self.limit:
-            await self._reply_413(send, f"Content-Length {int(length)} bytes")
+        path = str(scope.get("path", ""))
+        limit, _ = self.limit_for(path)
+        if length is not None and length.strip().isdigit() and int(length) > limit:
+            await self._reply_413(send, f"Content-Length {int(length)} bytes", path)
             return
         received = 0
         started = False
@@ -85,7 +102,7 @@ class BodySizeLimit:
             message = await receive()
             if message["type"] == "http.request":
                 received += len(message.get("body", b""))
-                if received > self.limit:
+                if received > limit:
                     raise _BodyTooLarge
             return message
 
@@ -100,7 +117,7 @@ class BodySizeLimit:
         except _BodyTooLarge:
             if started:
                 raise
-            await self._reply_413(send, f"more than {self.limit} bytes streamed")
+            await self._reply_413(send, f"more than {limit} bytes streamed", path)
 
 
 def json_response(content: Any, status: int = 200) -> Response:

@@ -39,10 +39,11 @@ UNIT_TOLERANCE = 1e-3
 class ServiceError(Exception):
     """A request the service cannot answer: HTTP ``status`` and a message naming the problem."""
 
-    def __init__(self, status: int, message: str) -> None:
+    def __init__(self, status: int, message: str, headers: Mapping[str, str] | None = None) -> None:
         super().__init__(message)
         self.status = int(status)
         self.message = message
+        self.headers = dict(headers or {})
 
 
 def loads_object(body: bytes, what: str = "request body") -> dict[str, Any]:

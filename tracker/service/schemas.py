@@ -59,6 +59,8 @@ class Health(BaseModel):
     default_model: str | None = Field(description="Name used when a request names no model.")
     sessions: int = Field(description="Open tracking sessions.")
     max_request_bytes: int = Field(description="Largest accepted request body, bytes.")
+    body_limits: dict[str, int] = Field(description="Largest accepted body by path, bytes.")
+    fit_timeout_s: float | None = Field(description="A fit's time budget (504 beyond), s.")
     torch_threads: int = Field(description="torch intra-op threads of this process.")
     fit_workers: int = Field(description="Frames fitted at the same time (worker threads).")
 

@@ -14,7 +14,8 @@ import secrets
 import tempfile
 import threading
 import time
-from collections.abc import Mapping
+from collections import OrderedDict
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -28,11 +29,18 @@ from armtrack.fileio import json_safe
 from armtrack.tracker.fitting.body import ArmBody, load_body
 from armtrack.tracker.fitting.sequence import SequenceTracker, TrackConfig
 from armtrack.tracker.sensing.cameras import CalibrationError, Rig, read_calibration
+from armtrack.tracker.service.budget import FitBudget
 from armtrack.tracker.service.parse import ServiceError, as_transform, decode_image
 from armtrack.tracker.service.schemas import SessionCreate
 from armtrack.tracker.stages import check_limits_model, make_tracker
 
-__all__ = ["Session", "SessionStore", "build_session", "read_calibration_text"]
+__all__ = [
+    "RETRY_BACKOFF_S",
+    "Session",
+    "SessionStore",
+    "build_session",
+    "read_calibration_text",
+]
 
 log = logging.getLogger(__name__)
 
@@ -143,7 +151,8 @@ class Session:
         points_mm: np.ndarray | None,
         images: Mapping[str, bytes] | None,
         T_world_thorax: np.ndarray | None,
-    ) -> dict[str, Any]:
+        budget: FitBudget | None = None,
+    ) -> dict[str, Any] | None:
         """Decode + stereo (for images), then fit one frame; blocking (run it in a worker thread
         while holding :attr:`lock`).
 
@@ -152,10 +161,12 @@ class Session:
             points_mm: ``(N, 3)`` world points in mm, or ``None`` with ``images``.
             images: camera name → PNG/JPEG file bytes, or ``None`` with ``points_mm``.
             T_world_thorax: this frame's ``(4, 4)`` torso pose (``None``: the session's).
+            budget: when given and abandoned before the fit commits, the session is left as
+                it was and ``None`` returned.
 
         Returns:
             ``{"session", "frame", "pose" (FramePose dict, NaN → None), "cloud_points",
-            "timings_s": {"decode", "stereo", "fit"}}``.
+            "timings_s": {"decode", "stereo", "fit"}}``, or ``None`` (abandoned).
 
         Raises:
             ServiceError: 422 for bad images (see :meth:`decode_images`) or a stereo failure; 500
@@ -185,6 +196,10 @@ class Session:
                 f"unchanged ({at}) and accepts the next frame",
             ) from None
         timings["fit"] = time.perf_counter() - t0
+        if budget is not None and not budget.commit():
+            _restore(self.tracker, saved)
+            log.info("session %s frame %s: past its time budget, dropped", self.id, frame)
+            return None
         self.frames += 1
         self.last_frame = frame
         self.last_pose = json_safe(pose.to_dict())
@@ -328,44 +343,183 @@ def build_session(
     )
 
 
-class SessionStore:
-    """The open sessions by id, at most ``max_sessions`` (thread-safe for add / get / remove).
+#: Seconds a client is told to wait (``Retry-After``) when every session it could wait for is
+#: busy fitting.
+RETRY_BACKOFF_S = 30
+_EXPIRED_MEMORY = 4096  # ids of expired sessions remembered (410 instead of 404)
 
-    Raises (from :meth:`add` / :meth:`get`):
-        ServiceError: 429 when full, 404 for an unknown id.
+
+@dataclass(eq=False)
+class _Entry:
+    session: Session
+    client: str
+    opened: float
+    used: float
+
+
+class SessionStore:
+    """The open sessions by id (thread-safe), with lifetimes and caps.
+
+    A session expires ``ttl_s`` seconds after it was opened, or ``idle_s`` seconds after its
+    last request (a session fitting a frame never expires mid-fit: it is checked again after).
+    Expiry is checked on every access and by :meth:`sweep` (the app runs it periodically);
+    an expired session answers 410, an id never created (or deleted) 404. At most
+    ``max_sessions`` are open in all and ``per_client`` per client identity (see
+    :mod:`armtrack.tracker.service.security`); beyond, 429 with ``Retry-After``: the seconds
+    until the earliest idle session that would make room expires, else
+    :data:`RETRY_BACKOFF_S`.
+
+    Args:
+        max_sessions: open sessions in all.
+        per_client: open sessions per client (``None``: ``max_sessions``).
+        ttl_s: lifetime of a session, seconds.
+        idle_s: idle timeout, seconds.
+        clock: monotonic seconds (injectable for tests).
+
+    Raises (from :meth:`add` / :meth:`get` / :meth:`remove`):
+        ServiceError: 429 when full, 404 for an unknown id, 410 for an expired one.
     """
 
-    def __init__(self, max_sessions: int = 64) -> None:
+    def __init__(
+        self,
+        max_sessions: int = 64,
+        *,
+        per_client: int | None = None,
+        ttl_s: float = 3600.0,
+        idle_s: float = 600.0,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
         if max_sessions < 1:
             raise ValueError(f"max_sessions: expected at least 1, got {max_sessions}")
-        self.max_sessions = int(max_sessions)
-        self._sessions: dict[str, Session] = {}
+        per = max_sessions if per_client is None else int(per_client)
+        if per < 1:
+            raise ValueError(f"per_client: expected at least 1, got {per_client}")
+        for name, v in (("ttl_s", ttl_s), ("idle_s", idle_s)):
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name}: expected a positive number of seconds, got {v}")
+        self.max_sessions, self.per_client = int(max_sessions), per
+        self.ttl_s, self.idle_s, self.clock = float(ttl_s), float(idle_s), clock
+        self._entries: dict[str, _Entry] = {}
+        self._expired: OrderedDict[str, str] = OrderedDict()
         self._mutex = threading.Lock()
 
     def __len__(self) -> int:
-        return len(self._sessions)
+        return len(self._entries)
 
-    def add(self, session: Session) -> None:
+    def _expiry(self, e: _Entry) -> float:
+        return min(e.opened + self.ttl_s, e.used + self.idle_s)
+
+    def _why_expired(self, e: _Entry, now: float) -> str | None:
+        if getattr(e.session, "busy", False):
+            return None
+        if now >= e.opened + self.ttl_s:
+            return f"it was open for more than its lifetime of {self.ttl_s:g} s"
+        if now >= e.used + self.idle_s:
+            return f"it was idle for more than {self.idle_s:g} s"
+        return None
+
+    def _expire(self, session_id: str, why: str) -> None:
+        del self._entries[session_id]
+        self._expired[session_id] = why
+        while len(self._expired) > _EXPIRED_MEMORY:
+            self._expired.popitem(last=False)
+        log.info("session %s expired: %s", session_id, why)
+
+    def _sweep_locked(self, now: float) -> list[str]:
+        gone = []
+        for sid, e in list(self._entries.items()):
+            why = self._why_expired(e, now)
+            if why is not None:
+                self._expire(sid, why)
+                gone.append(sid)
+        return gone
+
+    def sweep(self) -> list[str]:
+        """Drop every expired session; their ids."""
         with self._mutex:
-            if len(self._sessions) >= self.max_sessions:
+            return self._sweep_locked(self.clock())
+
+    def _retry_after(self, entries: list[_Entry], now: float) -> int:
+        idle = [self._expiry(e) - now for e in entries if not getattr(e.session, "busy", False)]
+        return max(1, math.ceil(min(idle))) if idle else RETRY_BACKOFF_S
+
+    def add(self, session: Session, client: str = "") -> None:
+        """Open ``session`` for ``client`` (its identity).
+
+        Raises:
+            ServiceError: 429 (with a ``Retry-After`` header) when the client or the server
+                has no room.
+        """
+        with self._mutex:
+            now = self.clock()
+            self._sweep_locked(now)
+            mine = [e for e in self._entries.values() if e.client == client]
+            if len(mine) >= self.per_client:
+                wait = self._retry_after(mine, now)
                 raise ServiceError(
                     429,
-                    f"too many sessions ({self.max_sessions} open); DELETE finished ones first",
+                    f"too many sessions for this client ({self.per_client} open); DELETE "
+                    f"finished ones first or retry in {wait} s",
+                    {"Retry-After": str(wait)},
                 )
-            self._sessions[session.id] = session
+            if len(self._entries) >= self.max_sessions:
+                wait = self._retry_after(list(self._entries.values()), now)
+                raise ServiceError(
+                    429,
+                    f"too many sessions ({self.max_sessions} open); DELETE finished ones first "
+                    f"or retry in {wait} s",
+                    {"Retry-After": str(wait)},
+                )
+            self._entries[session.id] = _Entry(session, client, now, now)
 
-    def get(self, session_id: str) -> Session:
-        s = self._sessions.get(session_id)
-        if s is None:
+    def _lookup(self, session_id: str, now: float) -> _Entry:
+        e = self._entries.get(session_id)
+        if e is not None:
+            why = self._why_expired(e, now)
+            if why is not None:
+                self._expire(session_id, why)
+                e = None
+        if e is None:
+            why = self._expired.get(session_id)
+            if why is not None:
+                raise ServiceError(
+                    410,
+                    f"session {session_id!r} has expired ({why}); create a new one with "
+                    "POST /v1/sessions",
+                )
             raise ServiceError(
                 404,
                 f"session {session_id!r} not found (never created, or deleted); create one with "
                 "POST /v1/sessions",
             )
-        return s
+        return e
+
+    def get(self, session_id: str) -> Session:
+        """The session, its idle clock restarted.
+
+        Raises:
+            ServiceError: 404 unknown, 410 expired.
+        """
+        with self._mutex:
+            now = self.clock()
+            e = self._lookup(session_id, now)
+            e.used = now
+            return e.session
+
+    def touch(self, session_id: str) -> None:
+        """Restart the idle clock of a session still open (after a fit); no-op otherwise."""
+        with self._mutex:
+            e = self._entries.get(session_id)
+            if e is not None:
+                e.used = self.clock()
 
     def remove(self, session_id: str) -> Session:
+        """Close a session.
+
+        Raises:
+            ServiceError: 404 unknown, 410 expired.
+        """
         with self._mutex:
-            s = self.get(session_id)
-            del self._sessions[session_id]
-            return s
+            e = self._lookup(session_id, self.clock())
+            del self._entries[session_id]
+            return e.session
