@@ -534,7 +534,14 @@ class JointLimitModel:
     def from_dict(cls, d: Mapping[str, Any], source: str = "model") -> JointLimitModel:
         """Rebuild a model from :meth:`to_dict` data; every problem is a :class:`ModelFileError`."""
         args = model_arguments(d, source)
-        return cls(args.pop("field"), args.pop("chart"), **args)
+        try:
+            return cls(args.pop("field"), args.pop("chart"), **args)
+        except ModelFileError:
+            raise
+        except (TypeError, ValueError) as err:  # e.g. a provenance that is not a mapping
+            raise ModelFileError(
+                f"{source}: corrupt model file ({err}); refit it with `armtrack limits fit`"
+            ) from None
 
     @classmethod
     def load(cls, path: str | Path, *, side: str | None = None) -> JointLimitModel:

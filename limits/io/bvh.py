@@ -198,8 +198,6 @@ def parse_bvh(path: str | Path) -> BvhSkeleton:
         if tokens[k][1].lower() != "frames:":
             raise ValueError
         n_frames = int(tokens[k + 1][1])
-        if n_frames < 0:
-            raise ValueError
         if [t.lower() for _, t in tokens[k + 2 : k + 4]] != ["frame", "time:"]:
             raise ValueError
         frame_time = float(tokens[k + 4][1])
@@ -304,7 +302,8 @@ def read_bvh_points(path: str | Path, *, units: str = "m") -> LabelledPoints:
 
 
 def _points(skel: BvhSkeleton, path: Path, units: str, scale: float) -> LabelledPoints:
-    pos = bvh_forward_kinematics(skel) * scale
+    with np.errstate(over="ignore", invalid="ignore"):  # an overflow is refused just below
+        pos = bvh_forward_kinematics(skel) * scale
     if not np.isfinite(pos).all():
         raise MarkerFileError(
             f"{path}: joint positions overflow (OFFSET or position channels too large for {units})"

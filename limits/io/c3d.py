@@ -10,6 +10,7 @@ ignored. Axes are the recording's own (usually Z up).
 from __future__ import annotations
 
 import logging
+import math
 from pathlib import Path
 
 import numpy as np
@@ -56,6 +57,52 @@ def _header_frames(path: Path) -> int | None:
     return last - first + 1
 
 
+def _parameter_problem(path: Path) -> str | None:
+    """What makes the parameter section unreadable, or ``None`` (also when it cannot tell).
+
+    ezc3d allocates whatever a record claims before reading it: a description length byte over
+    127 (read as a negative count) or a parameter larger than the section makes it allocate
+    gigabytes and take tens of seconds before it fails. Walk the records (C3D spec: name length,
+    group id, name, offset to the next record, then type, dimensions and data for a parameter,
+    then the description) and refuse those first.
+    """
+    try:
+        with open(path, "rb") as f:
+            head = f.read(512)
+            base = max(head[0] - 1, 0) * 512 if head else 0
+            f.seek(base)
+            section = f.read(4)
+            if len(head) < 512 or len(section) < 4:
+                return None
+            f.seek(base)
+            section = f.read(max(section[2], 1) * 512)
+    except OSError:
+        return None
+    order = "big" if section[3] == 86 else "little"
+    pos = 4
+    while pos + 2 <= len(section):
+        n_name = abs(int.from_bytes(section[pos : pos + 1], "little", signed=True))
+        if n_name == 0:
+            return None
+        group = int.from_bytes(section[pos + 1 : pos + 2], "little", signed=True) < 0
+        at = pos + 2 + n_name  # the offset to the next record
+        desc = at + 2
+        if not group:
+            n_dims = section[at + 3] if at + 3 < len(section) else 0
+            dims = section[at + 4 : at + 4 + n_dims]
+            size = math.prod(dims) * abs(int.from_bytes(section[at + 2 : at + 3], "little", signed=True))
+            desc = at + 4 + n_dims + size
+        if desc >= len(section):
+            return f"the parameter record at byte {base + pos} runs past the parameter section"
+        if section[desc] > 127:
+            return f"the parameter record at byte {base + pos} has a description length of {section[desc]}"
+        step = int.from_bytes(section[at : at + 2], order, signed=True)
+        if step <= 0:
+            return None
+        pos = at + step
+    return None
+
+
 def read_c3d_points(path: str | Path, *, units: str | None = None) -> LabelledPoints:
     """Read every 3-D point of a C3D file.
 
@@ -80,6 +127,9 @@ def read_c3d_points(path: str | Path, *, units: str | None = None) -> LabelledPo
         raise MarkerFileError(
             f"{path}: reading C3D needs the ezc3d package (pip install ezc3d)"
         ) from None
+    problem = _parameter_problem(path)
+    if problem is not None:
+        raise MarkerFileError(f"{path}: not a readable C3D file ({problem}; a corrupt file?)")
     try:
         c = ezc3d.c3d(str(path))
     except Exception as err:  # ezc3d raises plain RuntimeError / IOError on bad files

@@ -280,7 +280,8 @@ def read_markers_csv(path: str | Path, *, units: Literal["mm", "m"] = "mm") -> M
             data[j, c - 1] = v
     _duplicate_frames(path, frames, [line for line, _ in numbered[1:]])
     ours = [_OURS_FOLDED.get(name.casefold(), name) for name in names]
-    markers = {name: data[:, 3 * k : 3 * k + 3] * scale for k, name in enumerate(ours)}
+    with np.errstate(over="ignore"):  # an overflow is refused just below
+        markers = {name: data[:, 3 * k : 3 * k + 3] * scale for k, name in enumerate(ours)}
     for name, v in markers.items():
         if np.isinf(v).any():
             raise MarkerFileError(

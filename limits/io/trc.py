@@ -172,7 +172,8 @@ def read_trc_points(path: str | Path, *, units: str | None = None) -> LabelledPo
             declared_frames,
             n,
         )
-    pts = (np.stack(data) if data else np.zeros((0, 3 * n_m))).reshape(n, n_m, 3) * scale
+    with np.errstate(over="ignore"):  # an overflow is refused just below
+        pts = (np.stack(data) if data else np.zeros((0, 3 * n_m))).reshape(n, n_m, 3) * scale
     if np.isinf(pts).any():
         raise MarkerFileError(
             f"{path}: values too large for numbers once converted from {unit} to mm; check the "

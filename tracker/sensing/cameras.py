@@ -539,8 +539,6 @@ def read_calibration(path: str | Path) -> Rig:
                     f"{path}: key {key!r} is not a matrix (expected shape {' or '.join(map(str, shapes))})"
                 )
             m = np.asarray(m, dtype=np.float64)
-            if not np.isfinite(m).all():
-                raise CalibrationError(f"{path}: key {key!r} holds values that are not finite")
             if m.shape not in shapes:
                 raise CalibrationError(
                     f"{path}: key {key!r} has shape {m.shape}, expected {' or '.join(map(str, shapes))}"
@@ -589,5 +587,9 @@ def read_calibration(path: str | Path) -> Rig:
             return Rig(tuple(cams), tuple((a, b) for a, b in pairs))
         except ValueError as err:
             raise CalibrationError(f"{path}: {err}") from None
+    except UnicodeDecodeError as err:  # a string node's bytes (names, units)
+        raise CalibrationError(
+            f"{path}: not UTF-8 text ({err.reason}); save the calibration as UTF-8"
+        ) from None
     finally:
         fs.release()
