@@ -219,7 +219,11 @@ def parse_bvh(path: str | Path) -> BvhSkeleton:
     if not np.isfinite(motion).all():
         raise MarkerFileError(f"{path}: MOTION holds values that are not finite numbers (nan, inf)")
     if not (np.isfinite(frame_time) and 1e-9 < frame_time < 1e9):
-        raise _err(path, tokens[k + 4][0], f"Frame Time must be a positive number of seconds, got {frame_time}")
+        raise _err(
+            path,
+            tokens[k + 4][0],
+            f"Frame Time must be a positive number of seconds, got {frame_time}",
+        )
     return BvhSkeleton(
         names=names,
         parents=np.asarray(parents, dtype=np.int64),

@@ -74,11 +74,13 @@ def _parameter_problem(path: Path) -> str | None:
             section = f.read(4)
             if len(head) < 512 or len(section) < 4:
                 return None
+            # the blocks the section declares, or up to the data's first block if more (lenient)
+            order = "big" if section[3] == 86 else "little"
+            data_start = int.from_bytes(head[16:18], order)
             f.seek(base)
-            section = f.read(max(section[2], 1) * 512)
+            section = f.read(max(section[2], data_start - head[0], 1) * 512)
     except OSError:
         return None
-    order = "big" if section[3] == 86 else "little"
     pos = 4
     while pos + 2 <= len(section):
         n_name = abs(int.from_bytes(section[pos : pos + 1], "little", signed=True))
@@ -90,12 +92,17 @@ def _parameter_problem(path: Path) -> str | None:
         if not group:
             n_dims = section[at + 3] if at + 3 < len(section) else 0
             dims = section[at + 4 : at + 4 + n_dims]
-            size = math.prod(dims) * abs(int.from_bytes(section[at + 2 : at + 3], "little", signed=True))
+            # bytes per value (-1: characters)
+            kind = int.from_bytes(section[at + 2 : at + 3], "little", signed=True)
+            size = math.prod(dims) * abs(kind)
             desc = at + 4 + n_dims + size
         if desc >= len(section):
             return f"the parameter record at byte {base + pos} runs past the parameter section"
         if section[desc] > 127:
-            return f"the parameter record at byte {base + pos} has a description length of {section[desc]}"
+            return (
+                f"the parameter record at byte {base + pos} has a description length of "
+                f"{section[desc]}"
+            )
         step = int.from_bytes(section[at : at + 2], order, signed=True)
         if step <= 0:
             return None

@@ -68,7 +68,9 @@ def _first_row(path: Path) -> list[str] | None:
     except FileNotFoundError:
         raise MarkerFileError(f"{path}: file not found; check the path") from None
     except UnicodeDecodeError as err:
-        raise MarkerFileError(f"{path}: not UTF-8 text ({err.reason} at byte {err.start}); save it as UTF-8") from None
+        raise MarkerFileError(
+            f"{path}: not UTF-8 text ({err.reason} at byte {err.start}); save it as UTF-8"
+        ) from None
     return None
 
 
