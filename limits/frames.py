@@ -168,6 +168,51 @@ def gather_markers(
     return mk, reasons, missing
 
 
+def assemble_frames(
+    rot: torch.Tensor,
+    flex_deg: torch.Tensor,
+    reasons: list[str],
+    missing: torch.Tensor,
+    checks: Sequence[tuple[torch.Tensor, str]],
+    *,
+    reference: str,
+    side: str,
+    joint: str = "shoulder",
+) -> ShoulderFrames:
+    """The :class:`ShoulderFrames` of one joint from its per-frame rotations ``(n, 3, 3)`` and
+    flexion ``(n,)`` (degrees; NaN where ``missing``).
+
+    ``reasons`` holds the missing-marker reasons of :func:`gather_markers`; every other frame
+    is dropped for the first of ``checks`` — ``(mask (n,), reason)`` in priority order — that
+    holds for it, and kept when none does.
+    """
+    flex_deg = torch.where(missing, torch.full_like(flex_deg, math.nan), flex_deg)
+    reasons = list(reasons)
+    for i in range(len(reasons)):
+        if missing[i]:
+            continue
+        for mask, reason in checks:
+            if mask[i]:
+                reasons[i] = reason
+                break
+    valid = torch.tensor([r == "" for r in reasons], dtype=torch.bool)
+    idx = torch.nonzero(valid).flatten()
+    rot_v = rot[idx]
+    quat_v = matrix_to_quaternion(rot_v) if len(idx) else torch.zeros(0, 4, dtype=torch.float64)
+    return ShoulderFrames(
+        rotations=rot_v,
+        quaternions=quat_v,
+        frame_index=idx,
+        elbow_flexion_deg=flex_deg,
+        valid=valid,
+        reasons=reasons,
+        reference=reference,
+        side=side,
+        drop_counts=dict(Counter(r for r in reasons if r)),
+        joint=joint,
+    )
+
+
 def thorax_frame(
     ij: torch.Tensor, px: torch.Tensor, c7: torch.Tensor, t8: torch.Tensor
 ) -> torch.Tensor:
@@ -260,32 +305,20 @@ def frames_from_markers(
     else:
         degenerate_thorax = torch.zeros(n, dtype=torch.bool)
 
-    flex_deg = torch.where(missing_mask, torch.full_like(flex_deg, math.nan), flex_deg)
-    valid = ~missing_mask
-    for i in range(n):
-        if not valid[i]:
-            continue
-        if n_upper[i] < eps or n_fore[i] < eps:
-            reasons[i] = "degenerate: shoulder, elbow and wrist coincide"
-        elif degenerate_thorax[i]:
-            reasons[i] = "degenerate thorax frame (IJ, PX, C7, T8 collinear)"
-        elif flex_deg[i] < min_elbow_flexion_deg:
-            reasons[i] = f"elbow nearly straight (flexion < {min_elbow_flexion_deg:g}°)"
-        elif n_normal[i] < eps:
-            reasons[i] = "degenerate: shoulder, elbow and wrist collinear"
-    valid = torch.tensor([r == "" for r in reasons], dtype=torch.bool)
-    idx = torch.nonzero(valid).flatten()
-    rot_v = rot[idx]
-    quat_v = matrix_to_quaternion(rot_v) if len(idx) else torch.zeros(0, 4, dtype=torch.float64)
-    counts = Counter(r for r in reasons if r)
-    return ShoulderFrames(
-        rotations=rot_v,
-        quaternions=quat_v,
-        frame_index=idx,
-        elbow_flexion_deg=flex_deg,
-        valid=valid,
-        reasons=reasons,
+    return assemble_frames(
+        rot,
+        flex_deg,
+        reasons,
+        missing_mask,
+        [
+            ((n_upper < eps) | (n_fore < eps), "degenerate: shoulder, elbow and wrist coincide"),
+            (degenerate_thorax, "degenerate thorax frame (IJ, PX, C7, T8 collinear)"),
+            (
+                flex_deg < min_elbow_flexion_deg,
+                f"elbow nearly straight (flexion < {min_elbow_flexion_deg:g}°)",
+            ),
+            (n_normal < eps, "degenerate: shoulder, elbow and wrist collinear"),
+        ],
         reference="isb" if use_isb else "lab",
         side=side,
-        drop_counts=dict(counts),
     )

@@ -46,7 +46,6 @@ Left hips are mirrored into the right-hip convention with
 from __future__ import annotations
 
 import math
-from collections import Counter
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Literal
@@ -56,12 +55,12 @@ import torch
 from armtrack.errors import InputError
 from armtrack.limits.frames import (
     ShoulderFrames,
+    assemble_frames,
     frames_from_markers,
     gather_markers,
     unit_and_norm,
 )
 from armtrack.limits.io.markerset import HIP_MARKERS, MarkerSet, load_markerset
-from armtrack.limits.rotations import matrix_to_quaternion
 
 __all__ = [
     "HJC_METHODS",
@@ -277,32 +276,22 @@ def hip_frames_from_markers(
     x = torch.linalg.cross(y, z, dim=-1)
     rot = pel.transpose(-1, -2) @ torch.stack((x, y, z), dim=-1)
     bad_pelvis = ~torch.isfinite(pel).all(dim=(-1, -2))
-    flex_deg = torch.where(gone, torch.full_like(flex_deg, math.nan), flex_deg)
-    for i in range(n):
-        if reasons[i]:
-            continue
-        if n_thigh[i] < _EPS or n_shank[i] < _EPS:
-            reasons[i] = "degenerate: hip, knee and ankle coincide"
-        elif bad_pelvis[i]:
-            reasons[i] = f"degenerate pelvis frame ({', '.join(pelvis_names[ref])} collinear)"
-        elif flex_deg[i] < min_knee_flexion_deg:
-            reasons[i] = f"knee nearly straight (flexion < {min_knee_flexion_deg:g}°)"
-        elif n_normal[i] < _EPS:
-            reasons[i] = "degenerate: hip, knee and ankle collinear"
-    valid = torch.tensor([r == "" for r in reasons], dtype=torch.bool)
-    idx = torch.nonzero(valid).flatten()
-    rot_v = rot[idx]
-    quat_v = matrix_to_quaternion(rot_v) if len(idx) else torch.zeros(0, 4, dtype=torch.float64)
-    return ShoulderFrames(
-        rotations=rot_v,
-        quaternions=quat_v,
-        frame_index=idx,
-        elbow_flexion_deg=flex_deg,
-        valid=valid,
-        reasons=reasons,
+    return assemble_frames(
+        rot,
+        flex_deg,
+        reasons,
+        gone,
+        [
+            ((n_thigh < _EPS) | (n_shank < _EPS), "degenerate: hip, knee and ankle coincide"),
+            (bad_pelvis, f"degenerate pelvis frame ({', '.join(pelvis_names[ref])} collinear)"),
+            (
+                flex_deg < min_knee_flexion_deg,
+                f"knee nearly straight (flexion < {min_knee_flexion_deg:g}°)",
+            ),
+            (n_normal < _EPS, "degenerate: hip, knee and ankle collinear"),
+        ],
         reference=ref,
         side=side,
-        drop_counts=dict(Counter(r for r in reasons if r)),
         joint="hip",
     )
 

@@ -18,6 +18,7 @@ import threading
 import time
 from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager
 from pathlib import Path
 
 import cv2
@@ -62,15 +63,18 @@ def _free_socket() -> socket.socket:
     return sock
 
 
-@pytest.fixture(scope="module")
-def base_url(model) -> Iterator[str]:  # type: ignore[no-untyped-def]
-    """A live server: models 'quick' (the default) and 'copy' (the same model), 4 MiB limit."""
-    from armtrack.tracker.service import create_app
-
-    app = create_app({"quick": model, "copy": model}, max_request_bytes=MAX_BYTES, fit_workers=2)
+@contextmanager
+def serving(app, timeout_graceful_shutdown: float | None = None) -> Iterator[tuple[str, object]]:  # type: ignore[no-untyped-def]
     sock = _free_socket()
     port = sock.getsockname()[1]
-    server = uvicorn.Server(uvicorn.Config(app, log_level="warning", lifespan="on"))
+    server = uvicorn.Server(
+        uvicorn.Config(
+            app,
+            log_level="warning",
+            lifespan="on",
+            timeout_graceful_shutdown=timeout_graceful_shutdown,
+        )
+    )
     thread = threading.Thread(target=server.run, kwargs={"sockets": [sock]}, daemon=True)
     thread.start()
     try:
@@ -79,12 +83,22 @@ def base_url(model) -> Iterator[str]:  # type: ignore[no-untyped-def]
             if not thread.is_alive() or time.monotonic() > deadline:
                 raise RuntimeError("the test server did not start")
             time.sleep(0.01)
-        yield f"http://127.0.0.1:{port}"
+        yield f"http://127.0.0.1:{port}", server
     finally:
         server.should_exit = True
         thread.join(15)
         sock.close()
     assert not thread.is_alive(), "the test server did not stop"
+
+
+@pytest.fixture(scope="module")
+def base_url(model) -> Iterator[str]:  # type: ignore[no-untyped-def]
+    """A live server: models 'quick' (the default) and 'copy' (the same model), 4 MiB limit."""
+    from armtrack.tracker.service import create_app
+
+    app = create_app({"quick": model, "copy": model}, max_request_bytes=MAX_BYTES, fit_workers=2)
+    with serving(app) as (url, _):
+        yield url
 
 
 @pytest.fixture

@@ -12,16 +12,14 @@ import logging
 import threading
 import time
 from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
 
 import httpx
 import pytest
-import uvicorn
 
 from . import test_service as _svc
 from .test_fit import T_SCENE
-from .test_service import NODELAY, _free_socket
+from .test_service import NODELAY, _free_socket, serving
 
 model_path, model = _svc.model_path, _svc.model  # the module-scoped fixtures of test_service
 
@@ -42,34 +40,6 @@ class FakeClock:
 
     def advance(self, seconds: float) -> None:
         self.now += seconds
-
-
-@contextmanager
-def serving(app, timeout_graceful_shutdown: float | None = None) -> Iterator[tuple[str, object]]:  # type: ignore[no-untyped-def]
-    sock = _free_socket()
-    port = sock.getsockname()[1]
-    server = uvicorn.Server(
-        uvicorn.Config(
-            app,
-            log_level="warning",
-            lifespan="on",
-            timeout_graceful_shutdown=timeout_graceful_shutdown,
-        )
-    )
-    thread = threading.Thread(target=server.run, kwargs={"sockets": [sock]}, daemon=True)
-    thread.start()
-    try:
-        deadline = time.monotonic() + 30
-        while not server.started:
-            if not thread.is_alive() or time.monotonic() > deadline:
-                raise RuntimeError("the test server did not start")
-            time.sleep(0.01)
-        yield f"http://127.0.0.1:{port}", server
-    finally:
-        server.should_exit = True
-        thread.join(15)
-        sock.close()
-    assert not thread.is_alive(), "the test server did not stop"
 
 
 def _client(base_url: str, token: str | None = None) -> httpx.Client:

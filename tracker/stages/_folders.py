@@ -62,7 +62,7 @@ def staged(out: Path) -> Iterator[Path]:
 
 def select_frames(spec: str | Sequence[int] | None, available: Sequence[int]) -> list[int]:
     """Frames asked for (``"A:B"``, a sequence or ``None``: all) that have images, in order."""
-    from armtrack.tracker.experiments.experiment import parse_frame_range
+    from armtrack.tracker.synthetic.frame_range import parse_frame_range
 
     have = set(available)
     if spec is None:

@@ -40,7 +40,7 @@ def render_scene_file(
     Raises:
         InputError: a bad scene file, override or frame range, or a folder of another scene.
     """
-    from armtrack.tracker.experiments.experiment import parse_frame_range
+    from armtrack.tracker.synthetic.frame_range import parse_frame_range
     from armtrack.tracker.synthetic.scene import load_scene, render_scene
     from armtrack.tracker.synthetic.upper_scene import (
         UpperScene,
