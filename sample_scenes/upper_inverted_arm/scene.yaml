@@ -2,16 +2,21 @@
 #
 # The right arm repeats sample_scenes/inverted_arm (raised forward and sideways, the elbow opens
 # from 100 deg to straight, the upper arm twists by 100 deg while straight, then bends back to
-# 100 deg): with the elbow straight the twist is invisible, and the half-turned, backwards-bent
-# arm puts elbow and wrist on the same points. The left arm raises forward a little and bends; the
-# trunk sways and turns a few degrees. The body is the blended surface of
+# 100 deg). While the arm is straight the forearm turns with the upper arm the other way
+# (pronation -50 -> +50 deg as the twist goes -40 -> +60 deg), so the hand keeps its
+# orientation: from outside, shoulder twist and forearm rotation of a straight arm are the same
+# motion, and nothing in the images shows the twist until the elbow bends again. Then the
+# half-turned, backwards-bent arm puts elbow, wrist and hand on the same points as the true one.
+# sample_scenes/upper_hand_shows_twist is the same motion without the compensation (the hand
+# turns with the twist and shows it). The left arm raises forward a little and bends; the trunk
+# sways and turns a few degrees. The body is the blended surface of
 # tracker/synthetic/soft_body.py (not the tracker's primitives), with sensor noise, a background
 # and a light that wanders. Render on demand (not committed):
 #   armtrack render sample_scenes/upper_inverted_arm/scene.yaml -o results/scenes/upper_inverted_arm
 # Fields: tracker/synthetic/upper_scene.py (UpperSceneConfig).
 kind: upper_body
 name: upper_inverted_arm
-description: Right arm straightens, twists by 100 deg while straight, bends again; left arm and trunk move a little.
+description: Right arm straightens, twists by 100 deg while straight with the forearm turning back (the hand keeps its orientation), bends again; left arm and trunk move a little.
 rig: configs/rigs/default.yaml
 n_frames: 40
 fps: 20.0
@@ -25,9 +30,9 @@ right_arm:
   easing: smoothstep
   keyframes:
     - {frame: 0,  elevation_deg: 70.0, plane_deg: 45.0, twist_deg: -45.0, elbow_flexion_deg: 100.0, pronation_deg: 0.0}
-    - {frame: 13, elevation_deg: 76.0, plane_deg: 45.0, twist_deg: -40.0, elbow_flexion_deg: 0.0,   pronation_deg: 20.0}
-    - {frame: 25, elevation_deg: 78.0, plane_deg: 45.0, twist_deg: 60.0,  elbow_flexion_deg: 0.0,   pronation_deg: 20.0}
-    - {frame: 39, elevation_deg: 72.0, plane_deg: 45.0, twist_deg: 60.0,  elbow_flexion_deg: 100.0, pronation_deg: -10.0}
+    - {frame: 13, elevation_deg: 76.0, plane_deg: 45.0, twist_deg: -40.0, elbow_flexion_deg: 0.0,   pronation_deg: -50.0}
+    - {frame: 25, elevation_deg: 78.0, plane_deg: 45.0, twist_deg: 60.0,  elbow_flexion_deg: 0.0,   pronation_deg: 50.0}
+    - {frame: 39, elevation_deg: 72.0, plane_deg: 45.0, twist_deg: 60.0,  elbow_flexion_deg: 100.0, pronation_deg: 40.0}
 left_arm:
   easing: smoothstep
   keyframes:

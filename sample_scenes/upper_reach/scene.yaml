@@ -30,3 +30,16 @@ noise_sigma: 1.0
 blur_sigma: 0.5
 seed: 1
 lighting: {seed: 1}
+# A smaller subject than the default body (the tracker estimates the sizes; it never reads these).
+body:
+  shoulder_offset_mm: [-35.0, -45.0, 165.0]
+  upper_arm: {length_mm: 275.0, proximal_radius_mm: 46.0, distal_radius_mm: 35.0}
+  forearm: {length_mm: 240.0, proximal_radius_mm: 37.0, distal_radius_mm: 24.0}
+  hand: {offset_mm: 74.0, semi_axes_mm: [78.0, 18.0, 41.0]}
+  torso:
+    chest_centre_mm: [-55.0, -140.0, 0.0]
+    chest_semi_axes_mm: [100.0, 160.0, 138.0]
+    abdomen_centre_mm: [-50.0, -390.0, 0.0]
+    abdomen_semi_axes_mm: [92.0, 175.0, 124.0]
+    girdle_half_length_mm: 122.0
+    girdle_radius_mm: 46.0

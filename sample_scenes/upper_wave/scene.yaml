@@ -30,3 +30,16 @@ noise_sigma: 1.0
 blur_sigma: 0.5
 seed: 2
 lighting: {seed: 2}
+# A taller subject than the default body (the tracker estimates the sizes; it never reads these).
+body:
+  shoulder_offset_mm: [-42.0, -55.0, 195.0]
+  upper_arm: {length_mm: 330.0, proximal_radius_mm: 53.0, distal_radius_mm: 40.0}
+  forearm: {length_mm: 285.0, proximal_radius_mm: 42.0, distal_radius_mm: 27.0}
+  hand: {offset_mm: 86.0, semi_axes_mm: [92.0, 21.0, 48.0]}
+  torso:
+    chest_centre_mm: [-65.0, -160.0, 0.0]
+    chest_semi_axes_mm: [118.0, 182.0, 162.0]
+    abdomen_centre_mm: [-58.0, -445.0, 0.0]
+    abdomen_semi_axes_mm: [106.0, 200.0, 145.0]
+    girdle_half_length_mm: 148.0
+    girdle_radius_mm: 54.0

@@ -64,7 +64,14 @@ from armtrack.tracker.fitting.upper_kinematics import (
 )
 from armtrack.tracker.fitting.upper_surface import surface_distance, surface_samples
 
-__all__ = ["STATUSES", "TERM_NAMES", "UpperFitConfig", "UpperFitResult", "fit_upper_body"]
+__all__ = [
+    "STATUSES",
+    "TERM_NAMES",
+    "UpperFitConfig",
+    "UpperFitResult",
+    "evaluate_upper_body",
+    "fit_upper_body",
+]
 
 #: Per-element statuses of :class:`UpperFitResult`.
 STATUSES = ("converged", "max_iter", "diverged")
@@ -148,7 +155,7 @@ class UpperFitResult:
     Attributes:
         params: the fitted parameters, batch ``(B,)`` (canonical shoulder quaternions).
         pose: the posed body at ``params``, batch ``(B,)``.
-        objective: ``(B,)`` the objective at ``params`` (the lowest reached).
+        objective: ``(B,)`` the objective at ``params`` (model → data pairs found there).
         terms: :data:`TERM_NAMES` → ``(B,)`` weighted terms (exact zeros for terms that are off).
         iterations: ``(B,)`` int64 iterations (Jacobians) per element.
         status: per element, one of :data:`STATUSES`.
@@ -424,6 +431,39 @@ def _wrap_rotvec(rv: torch.Tensor) -> torch.Tensor:
     return torch.where(n > math.pi, rv * (1.0 - 2.0 * math.pi / n.clamp_min(1e-12)), rv)
 
 
+def evaluate_upper_body(
+    points_mm: torch.Tensor,
+    params: UpperBodyParams,
+    sizes: UpperBodySizes | torch.Tensor,
+    limits: JointLimitModel | None,
+    cfg: UpperFitConfig | None = None,
+    *,
+    viewpoints_mm: torch.Tensor | None = None,
+) -> dict[str, torch.Tensor]:
+    """The weighted terms (:data:`TERM_NAMES` → ``(B,)``) of :func:`fit_upper_body`'s objective
+    at ``params`` of batch ``(B,)``, differentiable in the parameters and in ``sizes`` (a
+    tensor ``(S,)`` that requires grad: the calibration of body sizes); the model → data pairs
+    are the nearest cloud points of each surface sample at ``params``. Dtype and device are
+    those of ``params``; ``points_mm`` ``(N, 3)`` world mm, finite.
+    """
+    cfg = UpperFitConfig() if cfg is None else cfg
+    limits = _check_limits(limits, cfg)
+    dtype, device = params.thorax_rotvec.dtype, params.thorax_rotvec.device
+    pts = as_float_tensor(points_mm, "points_mm").to(dtype=dtype, device=device)
+    if pts.ndim != 2 or pts.shape[-1] != 3:
+        raise ValueError(
+            f"points_mm: expected shape (N, 3) (world points, mm), got {tuple(pts.shape)}"
+        )
+    s = as_size_tensor(sizes, dtype=dtype, device=device)
+    view = None
+    if viewpoints_mm is not None:
+        view = as_float_tensor(viewpoints_mm, "viewpoints_mm").to(dtype=dtype, device=device)
+    obj = _Objective(pts, s, limits, cfg, view)
+    ref = params.shoulder_q
+    x = pack_params(params, ref)
+    return obj.evaluate(x, ref)
+
+
 def fit_upper_body(
     points_mm: torch.Tensor,
     start: UpperBodyParams | torch.Tensor,
@@ -433,6 +473,7 @@ def fit_upper_body(
     *,
     reference_q: torch.Tensor | None = None,
     viewpoints_mm: torch.Tensor | None = None,
+    free: torch.Tensor | None = None,
 ) -> UpperFitResult:
     """Fit the upper body to one frame's points from ``B`` starts by Levenberg–Marquardt.
 
@@ -456,6 +497,9 @@ def fit_upper_body(
         reference_q: ``(2, 4)`` or ``(B, 2, 4)`` the shoulders' reference of a packed start.
         viewpoints_mm: ``(C, 3)`` camera centres; with them the model → data term uses only the
             samples facing a camera.
+        free: ``(16,)`` bool, the parameters that move (:data:`PARAM_NAMES` order); the others
+            keep their start values (e.g. only the thorax while the arms are searched). Default
+            all.
 
     Returns:
         :class:`UpperFitResult` of batch ``(B,)``.
@@ -494,6 +538,13 @@ def fit_upper_body(
                 f"viewpoints_mm: expected shape (C, 3) (camera centres, mm), got {tuple(view.shape)}"
             )
     obj = _Objective(pts, s, limits, cfg, view)
+    keep = None
+    if free is not None:
+        free_t = torch.as_tensor(free, dtype=torch.bool, device=device)
+        if tuple(free_t.shape) != (N_DOF,):
+            raise ValueError(f"free: expected shape ({N_DOF},) bools, got {tuple(free_t.shape)}")
+        if not bool(free_t.all()):
+            keep = free_t
     method = cfg.jacobian
     if method == "auto":
         method = "differences" if dtype == torch.float64 else "forward_ad"
@@ -531,7 +582,14 @@ def fit_upper_body(
             idx = torch.nonzero(active).flatten()
             xi, qi = packed()[idx], q[idx]
             iters[idx] += 1
-            g, H, _ = obj.normal_equations(xi, qi, method)
+            g, H, assoc = obj.normal_equations(xi, qi, method)
+            # trial steps are judged with this iteration's model → data pairs and visible
+            # samples held: re-pairing at each trial makes the objective jump (samples crossing
+            # the visibility threshold) by more than a small step gains
+            c_ref = sum(obj.terms(obj.residuals(xi, qi, assoc), assoc).values())
+            if keep is not None:  # fixed parameters: zero gradient, identity rows and columns
+                g = g * keep
+                H = H * (keep[:, None] & keep[None, :]) + torch.diag((~keep).to(dtype))
             diag = torch.diagonal(H, dim1=-2, dim2=-1)
             diag = torch.maximum(diag, cfg.lm_min_diag * diag.amax(-1, keepdim=True))
             diag = diag.clamp_min(torch.finfo(dtype).tiny)
@@ -541,13 +599,13 @@ def fit_upper_body(
                 step = -torch.linalg.solve(A, g[..., None])[..., 0]
                 step = torch.where(torch.isfinite(step), step, torch.zeros_like(step))
                 x_try = xi + step
-                c_try = sum(obj.evaluate(x_try, qi).values())
-                ok = pending & torch.isfinite(c_try) & (c_try < cur[idx])
+                c_try = sum(obj.terms(obj.residuals(x_try, qi, assoc), assoc).values())
+                ok = pending & torch.isfinite(c_try) & (c_try < c_ref)
                 small = (step.abs() < tol).all(-1)
                 acc = idx[ok]
                 if acc.numel():
                     p_try = unpack_params(x_try[ok], qi[ok])
-                    gain = (cur[acc] - c_try[ok]) / cur[acc].abs().clamp_min(1e-30)
+                    gain = (c_ref[ok] - c_try[ok]) / c_ref[ok].abs().clamp_min(1e-30)
                     rv[acc] = _wrap_rotvec(p_try.thorax_rotvec)
                     tr[acc] = p_try.thorax_translation_mm
                     q[acc] = p_try.shoulder_q

@@ -1,0 +1,504 @@
+"""The upper-body tracking stage: a scene folder's images and calibration → poses, sizes, metrics.
+
+:func:`track_upper_scene` runs, for the frames asked:
+
+1. **clouds**: stereo on every pair whose two images exist for the frame (a camera missing in
+   some frames is tracked without; a frame with no complete pair is ``no_data``), then the
+   background removed (:func:`armtrack.tracker.sensing.segment.remove_background`); the body
+   clouds are cached as ``OUT/clouds/<frame:06d>.ply`` and read back on a re-run;
+2. **sizes**: :func:`armtrack.tracker.fitting.upper_calibrate.calibrate_sizes` on the first
+   frames (or the sizes given);
+3. **tracking**: :func:`armtrack.tracker.fitting.upper_track.track_upper_clouds`;
+4. **scoring** (only now, and only when the folder has ``truth.json``):
+   :func:`armtrack.tracker.fitting.upper_metrics.upper_body_metrics`.
+
+Nothing before step 4 opens ``truth.json``: the same folder with the file removed gives the
+same poses. Outputs (written into a partial folder that replaces ``OUT`` only when the whole run
+succeeded): ``poses.json``, ``sizes.json``, ``metrics.json`` (with truth),
+``track_config.yaml`` and, with ``figures``, ``overlay.png``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from pydantic.dataclasses import dataclass as pydantic_dataclass
+
+from armtrack.config import STRICT
+from armtrack.errors import InputError
+from armtrack.tracker.fitting.upper_calibrate import CalibrationConfig
+from armtrack.tracker.fitting.upper_track import UpperTrackConfig
+from armtrack.tracker.sensing.segment import SegmentConfig
+from armtrack.tracker.sensing.stereo_config import StereoConfig
+from armtrack.tracker.stages._folders import check_image_sizes, scene_rig, select_frames, staged
+
+__all__ = [
+    "UPPER_POSES_FORMAT",
+    "UpperRunConfig",
+    "UpperTrackRun",
+    "body_clouds",
+    "compare_upper_with_without_limits",
+    "load_upper_run_config",
+    "track_upper_scene",
+    "truth_track",
+]
+
+log = logging.getLogger(__name__)
+
+UPPER_POSES_FORMAT = "armtrack-upper-body-poses"
+
+
+@pydantic_dataclass(config=STRICT)
+class UpperRunConfig:
+    """An upper-body tracking run (``configs/track/upper.yaml``)."""
+
+    track: UpperTrackConfig = dataclasses.field(default_factory=UpperTrackConfig)
+    """Per-frame fit, search, lost detection."""
+    calibration: CalibrationConfig = dataclasses.field(default_factory=CalibrationConfig)
+    """Body sizes from the first frames."""
+    stereo: StereoConfig = dataclasses.field(default_factory=StereoConfig)
+    """Stereo matching and cloud filtering."""
+    segment: SegmentConfig = dataclasses.field(default_factory=SegmentConfig)
+    """Background removal."""
+    cache_clouds: bool = True
+    """Keep the body clouds as ``OUT/clouds/*.ply`` and reuse them on a re-run."""
+    figures: bool = True
+    """Write ``overlay.png`` (the fit over one camera's images of a few frames)."""
+    figure_frames: tuple[int, ...] = ()
+    """Frames of the figure; empty: four spread over the run."""
+
+
+def load_upper_run_config(
+    source: str | Path | None = None, overrides: Sequence[str] = ()
+) -> UpperRunConfig:
+    """The run config from a YAML file (default: the bundled ``configs/track/upper.yaml``) with
+    ``KEY=VALUE`` overrides (``track.fit.use_limits=false``)."""
+    from armtrack.config import load_config
+    from armtrack.resources import config_file
+
+    return load_config(
+        UpperRunConfig,
+        config_file("track/upper.yaml") if source is None else source,
+        list(overrides),
+    )
+
+
+@dataclass(frozen=True)
+class UpperTrackRun:
+    """What :func:`track_upper_scene` produced (``poses``: one
+    :class:`armtrack.tracker.fitting.upper_track.UpperFramePose` per frame)."""
+
+    poses: list[Any]
+    calibration: Any | None
+    sizes: Any
+    metrics: dict[str, Any] | None
+    out_dir: Path
+    timings_s: dict[str, float]
+
+
+def _frame_rig(rig: Any, sd: Any, frame: int) -> Any | None:
+    """The rig restricted to the pairs whose images exist for ``frame`` (``None``: no pair)."""
+    from armtrack.tracker.sensing.cameras import Rig
+
+    pairs = tuple(
+        (a, b)
+        for a, b in rig.pairs
+        if sd.image_path(a, frame).is_file() and sd.image_path(b, frame).is_file()
+    )
+    if not pairs:
+        return None
+    if pairs == tuple(rig.pairs):
+        return rig
+    used = {c for p in pairs for c in p}
+    return Rig(tuple(c for c in rig.cameras if c.name in used), pairs)
+
+
+def body_clouds(
+    sd: Any,
+    rig: Any,
+    frames: Sequence[int],
+    cfg: UpperRunConfig,
+    *,
+    cache_dir: Path | None = None,
+    write_dir: Path | None = None,
+    on_frame: Callable[[int], Any] | None = None,
+) -> tuple[list[tuple[int, np.ndarray]], dict[str, float]]:
+    """Background-removed world clouds ``(frame, (N, 3) mm)`` of ``frames`` (module docstring,
+    step 1): read from ``cache_dir/<frame:06d>.ply`` when there, else computed (and written to
+    ``write_dir`` when given). Returns the clouds and the seconds spent per step."""
+    from armtrack.tracker.sensing.pointcloud import frame_point_cloud, read_ply
+    from armtrack.tracker.sensing.segment import remove_background
+
+    out: list[tuple[int, np.ndarray]] = []
+    secs = {"stereo_s": 0.0, "segment_s": 0.0}
+    for f in frames:
+        name = f"{f:06d}.ply"
+        if cache_dir is not None and (cache_dir / name).is_file():
+            out.append((f, read_ply(str(cache_dir / name))[0]))
+        else:
+            frig = _frame_rig(rig, sd, f)
+            if frig is None:
+                log.warning("frame %d: no stereo pair has both images; no data", f)
+                pts = np.zeros((0, 3))
+            else:
+                if frig is not rig:
+                    log.warning("frame %d: tracked with pairs %s only", f, list(frig.pairs))
+                t0 = time.perf_counter()
+                cams = sorted({c for p in frig.pairs for c in p})
+                try:
+                    cloud = frame_point_cloud(sd.read_images(f, cams), frig, cfg.stereo)
+                except ValueError as err:
+                    raise InputError(f"{sd.root}: frame {f}: {err}") from None
+                t1 = time.perf_counter()
+                seg = remove_background(cloud.points, frig, cfg.segment)
+                pts = np.asarray(cloud.points)[seg.kept]
+                secs["stereo_s"] += t1 - t0
+                secs["segment_s"] += time.perf_counter() - t1
+            if write_dir is not None:
+                _write_points(write_dir / name, pts)
+            out.append((f, pts))
+        if on_frame is not None:
+            on_frame(f)
+    return out, secs
+
+
+def _write_points(path: Path, pts: np.ndarray) -> None:
+    """A body cloud ``(N, 3)`` mm as a PLY (float32 positions, as stereo makes them)."""
+    from armtrack.tracker.sensing.pointcloud import FusedCloud, write_ply
+
+    p = np.asarray(pts, dtype=np.float32).reshape(-1, 3)
+    z = np.zeros_like(p)
+    write_ply(FusedCloud(p, z, np.zeros(p.shape, np.uint8), {}), str(path))
+
+
+def truth_track(sd: Any, frames: Sequence[int]) -> tuple[Any, dict[str, float] | None]:
+    """The truth of ``frames`` as an :class:`armtrack.tracker.fitting.upper_metrics.UpperBodyTrack`
+    (NaN rows where a frame has none) and the rendered body's measures (``None`` when the truth
+    does not state the body). For scoring only."""
+    from armtrack.tracker.fitting.upper_metrics import UpperBodyTrack
+
+    tr = sd.read_truth()
+    if tr.left is None:
+        raise InputError(
+            f"{sd.truth_json}: not an upper-body truth (no left arm); track it with the "
+            "single-arm tracker (armtrack track --body arm)"
+        )
+    n = len(frames)
+    J = np.full((n, 6, 3), np.nan)
+    T = np.full((n, 4, 4), np.nan)
+    Q = np.full((n, 2, 4), np.nan)
+    E = np.full((n, 2), np.nan)
+    P = np.full((n, 2), np.nan)
+    L = tr.left
+    for k, f in enumerate(frames):
+        try:
+            i = tr.index(f)
+        except KeyError:
+            continue
+        J[k] = [
+            tr.shoulder_mm[i],
+            tr.elbow_mm[i],
+            tr.wrist_mm[i],
+            L["shoulder_mm"][i],
+            L["elbow_mm"][i],
+            L["wrist_mm"][i],
+        ]
+        T[k] = tr.T_world_thorax[i]
+        Q[k] = [tr.shoulder_q[i], L["shoulder_q"][i]]
+        E[k] = np.deg2rad([tr.elbow_flexion_deg[i], L["elbow_flexion_deg"][i]])
+        P[k] = np.deg2rad([tr.pronation_deg[i], L["pronation_deg"][i]])
+    measures = None
+    body = tr.meta.get("body")
+    if isinstance(body, dict):
+        try:
+            sh = body["shoulder_offset_mm"]
+            hand = body["hand"]
+            measures = {
+                "upper_arm_length_mm": float(body["upper_arm"]["length_mm"]),
+                "forearm_length_mm": float(body["forearm"]["length_mm"]),
+                "hand_length_mm": float(hand["offset_mm"]) + float(hand["semi_axes_mm"][0]),
+                "hand_width_mm": 2.0 * float(hand["semi_axes_mm"][2]),
+                "shoulder_breadth_mm": 2.0 * abs(float(sh[2])),
+            }
+        except (KeyError, TypeError, IndexError, ValueError):
+            measures = None
+    return UpperBodyTrack(
+        joints_mm=J, T_world_thorax=T, shoulder_q=Q, elbow_rad=E, pronation_rad=P
+    ), measures
+
+
+def _estimate_track(poses: Sequence[Any]) -> Any:
+    import torch
+
+    from armtrack.limits.rotations import quaternion_to_matrix
+    from armtrack.tracker.fitting.upper_metrics import UpperBodyTrack
+
+    rv = torch.tensor([p.thorax_rotvec_rad for p in poses], dtype=torch.float64).reshape(-1, 3)
+    angle = torch.linalg.vector_norm(rv, dim=-1, keepdim=True)
+    axis = rv / angle.clamp_min(1e-12)
+    q = torch.cat((torch.cos(angle / 2), axis * torch.sin(angle / 2)), -1)
+    T = np.tile(np.eye(4), (len(poses), 1, 1))
+    T[:, :3, :3] = quaternion_to_matrix(q).numpy()
+    T[:, :3, 3] = np.array([p.thorax_translation_mm for p in poses], dtype=np.float64).reshape(
+        -1, 3
+    )
+    return UpperBodyTrack(
+        joints_mm=np.array([p.joints_mm for p in poses], dtype=np.float64).reshape(-1, 6, 3),
+        T_world_thorax=T,
+        shoulder_q=np.array([p.shoulder_quaternion_wxyz for p in poses], dtype=np.float64).reshape(
+            -1, 2, 4
+        ),
+        elbow_rad=np.deg2rad(
+            np.array([p.elbow_flexion_deg for p in poses], dtype=np.float64).reshape(-1, 2)
+        ),
+        pronation_rad=np.deg2rad(
+            np.array([p.pronation_deg for p in poses], dtype=np.float64).reshape(-1, 2)
+        ),
+    )
+
+
+def track_upper_scene(
+    scene_dir: str | Path,
+    out_dir: str | Path,
+    cfg: UpperRunConfig | None = None,
+    limits: Any | None = None,
+    *,
+    frames: str | Sequence[int] | None = None,
+    clouds_dir: str | Path | None = None,
+    sizes: Any | None = None,
+    limits_path: str | None = None,
+    on_frame: Callable[[Any], None] | None = None,
+) -> UpperTrackRun:
+    """Track the upper body in a scene folder (module docstring).
+
+    Args:
+        cfg: the run's settings (default :func:`load_upper_run_config`).
+        limits: the right-shoulder joint-limit model (serves both arms); required with
+            ``cfg.track.fit.use_limits``.
+        frames: ``"A:B"``, a list, or ``None`` (every frame with images).
+        clouds_dir: a folder of body clouds ``<frame:06d>.ply`` to read instead of stereo.
+        sizes: body sizes to use instead of calibrating (an :class:`UpperBodySizes`).
+        limits_path: recorded in ``poses.json``.
+        on_frame: called with each tracked frame's pose (progress bars).
+
+    Raises:
+        InputError: no calibration or images, images of the wrong size, a limits model of the
+            wrong joint or side, no frames, a missing cloud.
+    """
+    import torch
+
+    from armtrack.config import config_to_dict, save_config
+    from armtrack.fileio import write_json
+    from armtrack.tracker.fitting.upper_body import anthropometric_prior, sizes_from_tensor
+    from armtrack.tracker.fitting.upper_calibrate import calibrate_sizes
+    from armtrack.tracker.fitting.upper_metrics import upper_body_metrics
+    from armtrack.tracker.fitting.upper_track import track_upper_clouds
+    from armtrack.tracker.stages.models import check_limits_model
+    from armtrack.tracker.synthetic.scene_dir import SceneDir
+
+    cfg = load_upper_run_config() if cfg is None else cfg
+    use_limits = cfg.track.fit.use_limits
+    if use_limits and limits is None:
+        raise InputError(
+            "the upper-body fit with limits needs a right-shoulder model: pass --limits "
+            "MODEL.json (armtrack limits fit) or --no-limits"
+        )
+    if limits is not None:
+        check_limits_model(limits, limits_path or "the limits model")
+        if getattr(limits, "side", "right") != "right":
+            raise InputError(
+                f"{limits_path or 'the limits model'}: a {limits.side!r} shoulder model; the "
+                "upper-body tracker takes the right-shoulder model for both arms (the left arm "
+                "is mirrored into the right-arm convention): fit with --side right"
+            )
+    sd = SceneDir(scene_dir)
+    rig, available, cams = scene_rig(sd)
+    todo = select_frames(frames, available)
+    if not todo:
+        raise InputError(f"{sd.root}: no frames to track (images under images/{rig.names[0]}/)")
+    check_image_sizes(sd, rig, todo[0], cams)
+    if clouds_dir is not None:
+        missing = [f for f in todo if not (Path(clouds_dir) / f"{f:06d}.ply").is_file()]
+        if missing:
+            raise InputError(
+                f"{Path(clouds_dir) / f'{missing[0]:06d}.ply'}: cloud not found "
+                f"({len(missing)} frame(s) missing)"
+            )
+    viewpoints = np.stack([c.center_mm for c in rig.cameras])
+    final = Path(out_dir)
+    timings: dict[str, float] = {}
+    with staged(final) as out:
+        cache = Path(clouds_dir) if clouds_dir is not None else None
+        if cache is None and cfg.cache_clouds and (final / "clouds").is_dir():
+            cache = final / "clouds"
+        write_dir = None
+        if cfg.cache_clouds and clouds_dir is None:
+            write_dir = out / "clouds"
+            write_dir.mkdir(parents=True, exist_ok=True)
+        t0 = time.perf_counter()
+        clouds, secs = body_clouds(sd, rig, todo, cfg, cache_dir=cache, write_dir=write_dir)
+        if write_dir is not None and cache is not None and cache != write_dir:
+            for f, pts in clouds:  # cached frames are carried into the new folder
+                if not (write_dir / f"{f:06d}.ply").is_file():
+                    _write_points(write_dir / f"{f:06d}.ply", pts)
+        timings.update(secs)
+        timings["clouds_s"] = time.perf_counter() - t0
+        calib = None
+        t0 = time.perf_counter()
+        if sizes is not None:
+            body_sizes = sizes
+        elif cfg.calibration.enabled:
+            calib = calibrate_sizes(
+                clouds, cfg.track, cfg.calibration, limits, viewpoints_mm=viewpoints
+            )
+            body_sizes = calib.sizes
+        else:
+            prior = anthropometric_prior(cfg.calibration.stature_mm)
+            body_sizes = sizes_from_tensor(torch.as_tensor(prior.mean))
+        timings["calibration_s"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        poses = track_upper_clouds(
+            clouds, body_sizes, cfg.track, limits, viewpoints_mm=viewpoints, on_frame=on_frame
+        )
+        timings["track_s"] = time.perf_counter() - t0
+        n = max(len(poses), 1)
+        timings["fit_fps"] = n / max(sum(p.fit_time_s for p in poses), 1e-9)
+        per_set = (timings["stereo_s"] + timings["segment_s"] + timings["track_s"]) / n
+        timings["end_to_end_fps"] = 1.0 / max(per_set, 1e-9)
+        metrics = None
+        if sd.truth_json.is_file():  # scoring only: nothing above has read the truth
+            truth, measures = truth_track(sd, [p.frame for p in poses])
+            metrics = upper_body_metrics(
+                _estimate_track(poses),
+                truth,
+                status=[p.status for p in poses],
+                est_sizes=body_sizes,
+                true_sizes=measures,
+            )
+            metrics["use_limits"] = use_limits
+            metrics["timings"] = dict(timings)
+        save_config(cfg, out / "track_config.yaml")
+        write_json(
+            out / "sizes.json",
+            {
+                "sizes": config_to_dict(body_sizes),
+                "calibration": None if calib is None else calib.to_dict(),
+            },
+        )
+        write_json(
+            out / "poses.json",
+            {
+                "format": UPPER_POSES_FORMAT,
+                "version": 1,
+                "units": {"length": "mm", "angle": "deg", "rotvec": "rad", "time": "s"},
+                "conventions": {
+                    "quaternion": "(w, x, y, z); each shoulder in the ISB thorax frame, right "
+                    "then left, the left in the right-arm convention (mirrored across the "
+                    "thorax's sagittal plane)",
+                    "thorax": "T_world_thorax from thorax_rotvec_rad and thorax_translation_mm "
+                    "(IJ); axes X forward, Y up, Z right",
+                    "positions": "world frame of the scene's calibration, mm",
+                },
+                "scene": str(sd.root),
+                "limits_model": limits_path,
+                "use_limits": use_limits,
+                "sizes": config_to_dict(body_sizes),
+                "timings_s": timings,
+                "frames": [p.to_dict() for p in poses],
+            },
+        )
+        if metrics is not None:
+            write_json(out / "metrics.json", metrics)
+        if cfg.figures and poses:
+            from armtrack.tracker.fitting.upper_figures import overlay_figure
+
+            overlay_figure(
+                out / "overlay.png", sd, rig, [("fit", poses, body_sizes)], cfg.figure_frames
+            )
+    return UpperTrackRun(poses, calib, body_sizes, metrics, final, timings)
+
+
+def compare_upper_with_without_limits(
+    scene_dir: str | Path,
+    out_dir: str | Path,
+    limits: Any,
+    cfg: UpperRunConfig | None = None,
+    *,
+    frames: str | Sequence[int] | None = None,
+    limits_path: str | None = None,
+    on_frame: Callable[[Any], None] | None = None,
+) -> dict[str, Any]:
+    """Track one scene with the priors on and off, nothing else changed: the body clouds are
+    computed once (``OUT/clouds``) and read by both runs; each run calibrates its own sizes.
+    Writes ``OUT/with_limits/``, ``OUT/without_limits/`` (:func:`track_upper_scene` folders),
+    ``OUT/metrics.json`` (both runs' metrics, with truth) and ``OUT/comparison.png``.
+
+    Returns:
+        ``{"with_limits": UpperTrackRun, "without_limits": UpperTrackRun, "metrics", "figures"}``.
+    """
+    from armtrack.config import config_to_dict, load_config
+    from armtrack.fileio import write_json
+    from armtrack.tracker.synthetic.scene_dir import SceneDir
+
+    cfg = load_upper_run_config() if cfg is None else cfg
+    d = config_to_dict(cfg)
+    d["track"]["fit"]["use_limits"] = True
+    on = load_config(UpperRunConfig, d)
+    d["track"]["fit"]["use_limits"] = False
+    off = load_config(UpperRunConfig, d)
+    sd = SceneDir(scene_dir)
+    rig, available, _ = scene_rig(sd)
+    todo = select_frames(frames, available)
+    final = Path(out_dir)
+    with staged(final) as out:
+        cdir = out / "clouds"
+        cdir.mkdir(parents=True, exist_ok=True)
+        old = final / "clouds" if (final / "clouds").is_dir() else None
+        body_clouds(sd, rig, todo, on, cache_dir=old, write_dir=cdir)
+        runs = {}
+        for key, c in (("with_limits", on), ("without_limits", off)):
+            c = dataclasses.replace(c, figures=False)
+            runs[key] = track_upper_scene(
+                scene_dir,
+                out / key,
+                c,
+                limits,
+                frames=todo,
+                clouds_dir=cdir,
+                limits_path=limits_path,
+                on_frame=on_frame,
+            )
+        metrics = None
+        if runs["with_limits"].metrics is not None:
+            metrics = {k: r.metrics for k, r in runs.items()}
+            write_json(out / "metrics.json", metrics)
+        figures = []
+        if cfg.figures:
+            from armtrack.tracker.fitting.upper_figures import overlay_figure
+
+            overlay_figure(
+                out / "comparison.png",
+                sd,
+                rig,
+                [
+                    ("with limits", runs["with_limits"].poses, runs["with_limits"].sizes),
+                    ("without limits", runs["without_limits"].poses, runs["without_limits"].sizes),
+                ],
+                cfg.figure_frames,
+            )
+            figures.append(final / "comparison.png")
+    return {
+        "with_limits": dataclasses.replace(runs["with_limits"], out_dir=final / "with_limits"),
+        "without_limits": dataclasses.replace(
+            runs["without_limits"], out_dir=final / "without_limits"
+        ),
+        "metrics": metrics,
+        "figures": figures,
+    }
