@@ -22,7 +22,7 @@ calibration:
   enabled: true
   frames: 12
   stride: 2
-  rounds: 3
+  rounds: 2
   stature_mm: 1750.0
 cache_clouds: true
 figures: true

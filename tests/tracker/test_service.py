@@ -142,7 +142,8 @@ def test_healthz_and_openapi(client: httpx.Client) -> None:
     check = doc["paths"]["/v1/limits/check"]["post"]["requestBody"]["content"]
     assert set(check) == {"application/json", "application/octet-stream"}
     assert "quaternions" in schemas["CheckRequest"]["properties"]
-    assert "T_world_thorax" in schemas["SessionCreate"]["required"]
+    props = schemas["SessionCreate"]["properties"]
+    assert {"T_world_thorax", "tracker", "sizes"} <= set(props)  # the torso pose: arm only
     frames = doc["paths"]["/v1/sessions/{session_id}/frames"]["post"]["requestBody"]["content"]
     assert "multipart/form-data" in frames and "points" in schemas["FramePointsRequest"]["required"]
     # the frame number is required, and the schema says why (issue 16, item 8)

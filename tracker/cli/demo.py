@@ -21,8 +21,18 @@ model (the same fit, ``fit.prior`` both / none)::
                           clouds/), comparison.png (both fits side by side, the seed paper's
                           Figure 4), errors.png (both runs' errors against frame)
 
+Then :func:`armtrack.tracker.stages.run_upper_demo` renders the upper-body inverted arm
+(``sample_scenes/upper_inverted_arm``: the right arm twists while straight with the forearm
+turning back, so the images never show the twist) and tracks thorax and both arms from its
+images alone, sizes calibrated, with and without the model::
+
+    scenes/upper_inverted_arm/   the rendered scene (kept; a re-run renders nothing)
+    upper_track/          with_limits/, without_limits/ (poses.json, sizes.json, metrics.json),
+                          clouds/ (body clouds, shared), comparison.png (both fits over the
+                          images), metrics.json (both runs)
+
 ``--quick`` uses a small subject and a short fit, and tracks 8 frames of the bundled scene only
-(seconds, for tests); its numbers say little.
+and renders and tracks 4 upper-body frames (seconds, for tests); its numbers say little.
 """
 
 from __future__ import annotations
@@ -75,11 +85,12 @@ def demo(
     from armtrack.cli_support import apply_threads, status, stdout, user_errors
 
     with user_errors():
-        from armtrack.tracker.stages import run_limits_demo, run_track_demo
+        from armtrack.tracker.stages import run_limits_demo, run_track_demo, run_upper_demo
 
         apply_threads(threads, opencv=True)
         res = run_limits_demo(out, quick=quick, seed=seed, status=status)
         track = run_track_demo(out, res["model_path"], quick=quick, status=status)
+        upper = run_upper_demo(out, res["model_path"], quick=quick, status=status)
     con = stdout()
     s = Table(
         title="joint limits vs the truth",
@@ -114,6 +125,29 @@ def demo(
             ]
             tr.add_row(_SCENE_LABELS.get(scene, scene), _RUN_LABELS[key], *cells)
     con.print(tr)
+    from armtrack.tracker.cli.track import upper_summary_cells
+
+    ut = Table(
+        title="upper body from images alone (inverted arm, forearm hiding the twist): with vs "
+        "without joint limits",
+        caption="half-turn: right or left arm twist error > 90° on frames with true flexion ≥ "
+        "30°; backwards elbow: fitted flexion < −10°; MPJPE over shoulders, elbows, wrists; "
+        "sizes: largest body-measure error (all metrics: upper_track/metrics.json)",
+    )
+    ut.add_column("metric", no_wrap=True)
+    runs = [k for k in ("with_limits", "without_limits") if upper["metrics"].get(k) is not None]
+    for key in runs:
+        ut.add_column(_RUN_LABELS[key], justify="right", no_wrap=True)
+    columns = []
+    for key in runs:
+        cells = upper_summary_cells(upper["metrics"][key])
+        timing = upper["run"][key].timings_s
+        cells["fit frames/s"] = f"{timing['fit_fps']:.2f}"
+        cells["end-to-end frame-sets/s"] = f"{timing['end_to_end_fps']:.2f}"
+        columns.append(cells)
+    for name in columns[0] if columns else ():
+        ut.add_row(name, *(c[name] for c in columns))
+    con.print(ut)
     t = Table(title=f"armtrack demo → {res['out_dir']}")
     t.add_column("step", style="bold")
     t.add_column("seconds", justify="right")
@@ -127,9 +161,11 @@ def demo(
     outputs.update(
         {
             "track": f"{Path(out) / 'metrics.json'}, {Path(out) / 'track'}",
+            "render": str(Path(out) / "scenes" / "upper_inverted_arm"),
+            "upper_track": str(Path(out) / "upper_track"),
         }
     )
-    for step, s in {**res["seconds"], **track["seconds"]}.items():
+    for step, s in {**res["seconds"], **track["seconds"], **upper["seconds"]}.items():
         t.add_row(step, f"{s:.1f}", str(outputs.get(step, "")))
     con.print(t)
 

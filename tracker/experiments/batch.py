@@ -128,7 +128,12 @@ def _run_render(spec: Mapping[str, Any], out: Path, runs: Path) -> dict[str, Any
     from armtrack.tracker.stages import render_scene_file
     from armtrack.tracker.synthetic.scene import scene_from_mapping
 
-    scene = scene_from_mapping(spec["scene"])
+    if spec["scene"].get("kind") == "upper_body":
+        from armtrack.tracker.synthetic.upper_scene import upper_scene_from_mapping
+
+        scene = upper_scene_from_mapping(spec["scene"])
+    else:
+        scene = scene_from_mapping(spec["scene"])
     t0 = time.perf_counter()
     _, _, result = render_scene_file(
         scene, out, frames=spec["frames"], depth=bool(spec.get("depth", False))
@@ -143,6 +148,9 @@ def _in_runs(path: str, runs: Path) -> Path:
 
 def _run_clouds(spec: Mapping[str, Any], out: Path, runs: Path) -> dict[str, Any]:
     import numpy as np
+
+    if spec.get("body") == "upper":
+        return _run_body_clouds(spec, out, runs)
 
     from armtrack.config import load_config
     from armtrack.tracker.sensing.stereo import StereoConfig
@@ -165,8 +173,62 @@ def _run_clouds(spec: Mapping[str, Any], out: Path, runs: Path) -> dict[str, Any
     }
 
 
+def _run_body_clouds(spec: Mapping[str, Any], out: Path, runs: Path) -> dict[str, Any]:
+    """Background-removed body clouds of an upper-body experiment's scene."""
+    import numpy as np
+
+    from armtrack.config import load_config
+    from armtrack.tracker.sensing.segment import SegmentConfig
+    from armtrack.tracker.sensing.stereo import StereoConfig
+    from armtrack.tracker.stages.upper_track import UpperRunConfig, body_clouds
+    from armtrack.tracker.synthetic.scene_dir import SceneDir
+
+    cfg = UpperRunConfig(
+        stereo=load_config(StereoConfig, spec["stereo"]["stereo"]),
+        segment=load_config(SegmentConfig, spec["stereo"]["segment"]),
+    )
+    sd = SceneDir(_in_runs(spec["scene_dir"], runs))
+    out.mkdir(parents=True, exist_ok=True)
+    clouds, secs = body_clouds(sd, sd.rig(), spec["frames"], cfg, write_dir=out)
+    n = [len(p) for _, p in clouds]
+    return {
+        "stereo_s": secs["stereo_s"] + secs["segment_s"],
+        "stereo_frames": len(clouds),
+        "points_median": float(np.median(n)) if n else 0.0,
+    }
+
+
+def _run_upper_track(spec: Mapping[str, Any], out: Path, runs: Path) -> dict[str, Any]:
+    from armtrack.config import load_config
+    from armtrack.tracker.stages import load_limits_model
+    from armtrack.tracker.stages.upper_track import UpperRunConfig, track_upper_scene
+
+    cfg = load_config(UpperRunConfig, spec["track"])
+    model_path = spec.get("limits_model")
+    model = None if model_path is None else load_limits_model(_in_runs(model_path, runs))
+    run = track_upper_scene(
+        _in_runs(spec["scene_dir"], runs),
+        out,
+        cfg,
+        model,
+        frames=spec["frames"],
+        clouds_dir=_in_runs(spec["clouds_dir"], runs),
+        limits_path=model_path,
+    )
+    fit_s = sum(p.fit_time_s for p in run.poses)
+    return {
+        "fit_s": fit_s,
+        "fit_frames": len(run.poses),
+        "calibration_s": run.timings_s.get("calibration_s"),
+        "has_truth": run.metrics is not None,
+    }
+
+
 def _run_track(spec: Mapping[str, Any], out: Path, runs: Path) -> dict[str, Any]:
     from armtrack.tracker.stages import load_limits_model, track_config, track_scene
+
+    if spec.get("body") == "upper":
+        return _run_upper_track(spec, out, runs)
 
     cfg = track_config(spec["track"])
     model_path = spec.get("limits_model")

@@ -76,6 +76,7 @@ _NAME = r"^[A-Za-z0-9][A-Za-z0-9_.=+-]*$"
 EXPERIMENT_KEYS = (
     "name",
     "description",
+    "body",
     "limits",
     "scenes",
     "generate",
@@ -175,6 +176,12 @@ class ExperimentConfig:
     """Short name (used in the report)."""
     description: str = ""
     """What the experiment is for."""
+    body: Literal["arm", "upper"] = "arm"
+    """The tracker: ``arm`` (settings are dotted keys of
+    :class:`armtrack.tracker.fitting.sequence.TrackConfig`, clouds by ``armtrack stereo``) or
+    ``upper`` (thorax and both arms from images alone: dotted keys of
+    :class:`armtrack.tracker.stages.upper_track.UpperRunConfig`, base
+    ``configs/track/upper.yaml``; clouds are background-removed body clouds)."""
     limits: LimitsSource | None = None
     """The joint-limit model; needed when a setting uses the shoulder prior or the clamp."""
     scenes: list[SceneSource] = dataclasses.field(default_factory=list)
@@ -184,7 +191,8 @@ class ExperimentConfig:
     frames: str | None = None
     """Frames ``A:B`` (B exclusive) of every scene unless a scene says otherwise."""
     base: str | None = None
-    """Base tracking config YAML (``configs/track/*.yaml``); default: the built-in defaults."""
+    """Base tracking config YAML (``configs/track/*.yaml``); default: the built-in defaults
+    (``configs/track/upper.yaml`` for ``body: upper``)."""
     base_set: dict[str, Any] = dataclasses.field(default_factory=dict)
     """Overrides applied to every run before the setting's own (e.g. ``figures: false``)."""
     settings: list[Setting] = dataclasses.field(default_factory=list)
@@ -352,6 +360,7 @@ class _SceneEntry:
 def _scene_entries(exp: ExperimentConfig, source: Path | None) -> list[_SceneEntry]:
     from armtrack.tracker.synthetic.scene import load_scene
     from armtrack.tracker.synthetic.scene_dir import SceneDir, SceneDirError
+    from armtrack.tracker.synthetic.upper_scene import is_upper_scene_file, load_upper_scene
 
     entries: list[_SceneEntry] = []
     code = code_version()
@@ -359,7 +368,8 @@ def _scene_entries(exp: ExperimentConfig, source: Path | None) -> list[_SceneEnt
     def from_file(path: Path, overrides: list[str], label: str | None, frames: str | None) -> None:
         where = f"scene {path}"
         try:
-            scene = load_scene(path, overrides, strict=True)
+            load = load_upper_scene if is_upper_scene_file(path) else load_scene
+            scene = load(path, overrides, strict=True)
         except ConfigError as err:
             raise ConfigError(f"{where}: {err}") from None
         cfg = scene.config
@@ -419,7 +429,8 @@ def _scene_entries(exp: ExperimentConfig, source: Path | None) -> list[_SceneEnt
         motion, rig_name, noise, seed = root.name, "calibration", None, None
         if sd.scene_yaml.is_file():
             try:
-                scene = load_scene(sd.scene_yaml)
+                load_dir = load_upper_scene if is_upper_scene_file(sd.scene_yaml) else load_scene
+                scene = load_dir(sd.scene_yaml)
                 motion, rig_name = scene.config.name, Path(scene.rig_path).stem
                 noise, seed = scene.config.noise_sigma, scene.config.seed
             except ConfigError:
@@ -536,7 +547,10 @@ def plan_experiment(exp: ExperimentConfig, source: str | Path | None = None) -> 
             message naming the part of the experiment and the fix.
     """
     from armtrack.tracker.fitting.sequence import TrackConfig
+    from armtrack.tracker.stages.upper_track import UpperRunConfig, load_upper_run_config
 
+    upper = exp.body == "upper"
+    config_type: Any = UpperRunConfig if upper else TrackConfig
     src = Path(source).resolve() if source is not None else None
     code = code_version()
     limits_task, model_path = _limits_task(exp, src)
@@ -553,7 +567,8 @@ def plan_experiment(exp: ExperimentConfig, source: str | Path | None = None) -> 
     # each setting resolved once (the same for every scene): name, overrides, config, stereo, prior
     resolved: list[tuple[str, dict[str, Any], dict[str, Any], Any, bool]] = []
     try:  # the base file's own mistakes are its own
-        base_data = config_to_dict(load_config(TrackConfig, base))
+        base_cfg = load_upper_run_config(base) if upper else load_config(TrackConfig, base)
+        base_data = config_to_dict(base_cfg)
     except ConfigError as err:
         raise ConfigError(f"base: {err}") from None
     exp_file = str(source) if source is not None else "experiment"
@@ -561,18 +576,25 @@ def plan_experiment(exp: ExperimentConfig, source: str | Path | None = None) -> 
         where = f"setting {name!r}" if name else "base_set"
         try:
             cfg = load_config(
-                TrackConfig, base_data, _as_overrides(exp.base_set) + _as_overrides(over)
+                config_type, base_data, _as_overrides(exp.base_set) + _as_overrides(over)
             )
         except ConfigError as err:  # an override's mistake: blame the experiment, not the base
             msg = str(err).removeprefix("config: ")
             raise ConfigError(f"{exp_file}: {where} (base_set + its overrides): {msg}") from None
-        if cfg.fit.prior.uses_shoulder and model_path is None:
+        needs = cfg.track.fit.use_limits if upper else cfg.fit.prior.uses_shoulder
+        if needs and model_path is None:
+            what = "track.fit.use_limits=true" if upper else f"fit.prior={cfg.fit.prior}"
             raise ConfigError(
-                f"{where}: fit.prior={cfg.fit.prior} needs a joint-limit model; add "
+                f"{where}: {what} needs a joint-limit model; add "
                 "'limits: {model: MODEL.json}' or 'limits: {subject: ...}' to the experiment"
             )
         track = config_to_dict(cfg)
-        resolved.append((name, over, track, track["stereo"], cfg.fit.prior.uses_shoulder))
+        # what decides a scene's clouds: the stereo settings (and, for the upper body, the
+        # background removal that makes them body clouds)
+        stereo = (
+            {"stereo": track["stereo"], "segment": track["segment"]} if upper else track["stereo"]
+        )
+        resolved.append((name, over, track, stereo, needs))
     for e in scenes:
         for name, over, track, stereo, needs_model in resolved:
             cid = f"{e.label}-{_digest(e.identity, e.frames, stereo, code)}"
@@ -582,7 +604,12 @@ def plan_experiment(exp: ExperimentConfig, source: str | Path | None = None) -> 
                     id=cid,
                     out=f"clouds/{cid}",
                     deps=(e.render.id,) if e.render is not None else (),
-                    spec={"scene_dir": e.scene_dir, "frames": e.frames, "stereo": stereo},
+                    spec={
+                        "scene_dir": e.scene_dir,
+                        "frames": e.frames,
+                        "stereo": stereo,
+                        **({"body": "upper"} if upper else {}),
+                    },
                     label={"scene": e.label},
                 )
             deps = [cid]
@@ -613,6 +640,7 @@ def plan_experiment(exp: ExperimentConfig, source: str | Path | None = None) -> 
                         "frames": e.frames,
                         "track": track,
                         "limits_model": model_path if needs_model else None,
+                        **({"body": "upper"} if upper else {}),
                     },
                     label=label,
                 )

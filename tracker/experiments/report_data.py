@@ -29,6 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
+from armtrack.tracker.fitting.upper_metrics import UPPER_METRIC_COLUMNS
+
 __all__ = [
     "LEADING_COLUMNS",
     "METRIC_COLUMNS",
@@ -49,8 +51,10 @@ __all__ = [
 log = logging.getLogger("armtrack.tracker.experiments.report")
 
 #: Columns of ``summary.csv`` before the override keys, in order.
+
 LEADING_COLUMNS = ("run_id", "scene", "motion", "rig", "noise_sigma", "seed", "setting")
-#: Metric columns of ``summary.csv`` (after ``status``); empty for failed and pending runs.
+#: Metric columns of ``summary.csv`` (after ``status``); empty for failed and pending runs and
+#: where the tracker does not state them (the single-arm columns first, then the upper body's).
 METRIC_COLUMNS = (
     "frames",
     "inverted_fraction",
@@ -62,6 +66,7 @@ METRIC_COLUMNS = (
     "wrist_error_mm_median",
     "wrist_error_mm_p95",
     "elbow_flexion_error_deg_median",
+    *UPPER_METRIC_COLUMNS,
 )
 STATUSES = ("done", "failed", "pending")
 TIMING_COLUMNS = (

@@ -22,6 +22,7 @@ from armtrack.tracker.experiments.backends import BatchError
 from armtrack.tracker.experiments.experiment import Plan, Task
 from armtrack.tracker.experiments.report_data import LEADING_COLUMNS, METRIC_COLUMNS
 from armtrack.tracker.experiments.report_data import TIMING_COLUMNS as _TIMING_VALUE_COLUMNS
+from armtrack.tracker.fitting.upper_metrics import summary_values
 
 __all__ = [
     "LABEL_COLUMNS",
@@ -113,6 +114,8 @@ def summary_rows(
         if status == "done":
             with contextlib.suppress(OSError, ValueError):
                 metrics = json.loads((runs / t.out / "metrics.json").read_text(encoding="utf-8"))
+            if "mpjpe_mm" in metrics:  # an upper-body run: its flat headline values
+                metrics = {**metrics, **summary_values(metrics)}
         row = [t.id, *(t.label.get(k) for k in LABEL_COLUMNS)]
         row += [t.label.get(k) for k in override_keys]
         row += [status, *(metrics.get(k) for k in METRIC_COLUMNS)]

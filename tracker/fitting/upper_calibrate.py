@@ -4,25 +4,26 @@ Nothing about the body is read from the scene. Starting from the anthropometric 
 (:func:`armtrack.tracker.fitting.upper_body.anthropometric_prior`, a stature of
 ``stature_mm``), the first ``frames`` frames (every ``stride``-th) are tracked
 (:class:`armtrack.tracker.fitting.upper_track.UpperBodyTracker`, searched on the first), then
-``rounds`` times:
+``rounds`` times, L-BFGS (``lbfgs_iter`` iterations) on the sizes and the frames' poses together: the mean over the frames of the fit's
+objective (:func:`armtrack.tracker.fitting.upper_fit.evaluate_upper_body`: data terms and,
+with ``use_limits``, the priors; differentiable in the size vector and the poses) plus
+``prior_weight · Σ ((s − mean) / sd)²``; the sizes are then clamped into
+:func:`~armtrack.tracker.fitting.upper_body.size_bounds`. Alternating a size step with poses
+held and a pose step with sizes held converges slowly, since a longer segment and a turned joint
+explain the same points. Last, each frame's pose is refitted by Levenberg–Marquardt at the final
+sizes.
 
-1. **sizes**, poses held: L-BFGS on the mean over the frames of the fit's data terms
-   (:func:`armtrack.tracker.fitting.upper_fit.evaluate_upper_body`, data → model and model →
-   data, differentiable in the size vector) plus ``prior_weight · Σ ((s − mean) / sd)²``; the
-   sizes are then clamped into :func:`~armtrack.tracker.fitting.upper_body.size_bounds`;
-2. **poses**, sizes held: each frame refitted from its last pose.
-
-The data terms do not see the shapes' priors (shoulder field, elbow and pronation ranges), so
-``--no-limits`` calibrates identically up to the poses the tracker found. Failure mode: frames
-in which some segment is never seen apart (an arm that stays straight and hanging, say) leave
-its lengths to the prior (the result's ``observed`` says which sizes moved from the prior by
-less than a tenth of their standard deviation); a first frame searched wrongly calibrates
+Failure modes: frames in which some segment is never seen apart (an arm that stays straight and
+hanging, say) leave its lengths to the prior (``observed`` lists the sizes that moved from the
+prior by at least a tenth of their standard deviation); the model's shapes are not the body's
+(capsules for tapered limbs, a slab for a hand with a thumb), so the sizes that fit it best are
+the model's, not the body's measures (the README gives the size errors measured); a first frame searched wrongly calibrates
 sizes to a wrong pose (check ``unexplained``, the share of points the final fit leaves
 unexplained).
 
 Example:
     >>> CalibrationConfig().frames, CalibrationConfig().rounds
-    (12, 3)
+    (12, 2)
 """
 
 from __future__ import annotations
@@ -48,7 +49,11 @@ from armtrack.tracker.fitting.upper_body import (
     sizes_from_tensor,
 )
 from armtrack.tracker.fitting.upper_fit import evaluate_upper_body, fit_upper_body
-from armtrack.tracker.fitting.upper_kinematics import UpperBodyParams
+from armtrack.tracker.fitting.upper_kinematics import (
+    UpperBodyParams,
+    pack_params,
+    unpack_params,
+)
 from armtrack.tracker.fitting.upper_track import (
     UpperBodyTracker,
     UpperFramePose,
@@ -69,14 +74,14 @@ class CalibrationConfig:
     """Frames used (from the first tracked one, every ``stride``-th)."""
     stride: int = Field(2, ge=1)
     """Step between the frames used."""
-    rounds: int = Field(3, ge=1)
-    """Alternations of a size step and a pose step."""
+    rounds: int = Field(2, ge=1)
+    """Joint optimisations of sizes and poses (each restarted at the last one's answer)."""
     stature_mm: float = Field(1750.0, ge=1200.0, le=2200.0)
     """Stature the prior's means are scaled to (:func:`anthropometric_prior`)."""
     prior_weight: float = Field(0.002, ge=0.0)
-    """Weight of the prior's ``Σ ((s − mean) / sd)²`` against the frames' mean data terms."""
-    lbfgs_iter: int = Field(25, ge=1)
-    """L-BFGS iterations per size step."""
+    """Weight of the prior's ``Σ ((s − mean) / sd)²`` against the frames' mean objective."""
+    lbfgs_iter: int = Field(60, ge=1)
+    """L-BFGS iterations per round."""
 
 
 @dataclass(frozen=True)
@@ -88,7 +93,8 @@ class CalibrationResult:
         prior_sizes: the prior's mean (the start).
         frames: the frames used.
         poses: the calibration frames' final poses (with the estimated sizes).
-        history: per round ``{"data": mean data terms, "prior": prior term}`` after the size step.
+        history: per round ``{"data": mean objective over the frames, "prior": Σ squared prior
+            residuals}`` after the round.
         observed: names of the sizes that moved from the prior by at least a tenth of its sd.
         time_s: seconds.
     """
@@ -137,6 +143,7 @@ def calibrate_sizes(
         raise ValueError("calibrate_sizes: expected at least one cloud, got none")
     prior = anthropometric_prior(cfg.stature_mm)
     mean = torch.as_tensor(prior.mean, dtype=torch.float64)
+    sd = torch.as_tensor(prior.sd, dtype=torch.float64)
     lo, hi = size_bounds()
     sizes = mean.clone().clamp(lo, hi)
     tracker = UpperBodyTracker(sizes, track_cfg, limits, viewpoints_mm=viewpoints_mm)
@@ -145,62 +152,81 @@ def calibrate_sizes(
     keep = [i for i, r in enumerate(recs) if r.status in ("ok", "reinit")]
     params = {i: recs[i].params for i in keep}
     view = None if viewpoints_mm is None else torch.as_tensor(viewpoints_mm, dtype=torch.float64)
-    data_cfg = dataclasses.replace(track_cfg.fit, use_limits=False)
     history: list[dict[str, float]] = []
     fit_limits = limits if track_cfg.fit.use_limits else None
+    fit_cfg = track_cfg.fit
     for _ in range(cfg.rounds if keep else 0):
-        s = sizes.clone().requires_grad_(True)
+        # sizes and the frames' poses together (alternating the two converges slowly: a
+        # longer upper arm and a turned shoulder explain the same points)
+        refs = {i: params[i].shoulder_q.detach()[None] for i in keep}
+        # L-BFGS on scaled unknowns: sizes in prior standard deviations, thorax translations
+        # in centimetres (their gradients are then of one order with the angles')
+        us = {
+            i: (pack_params(_batch(params[i]), refs[i]) / _X_SCALE).detach().requires_grad_(True)
+            for i in keep
+        }
+        z = ((sizes - mean) / sd).requires_grad_(True)
         opt = torch.optim.LBFGS(
-            [s], max_iter=cfg.lbfgs_iter, line_search_fn="strong_wolfe", tolerance_change=1e-9
+            [z, *us.values()],
+            max_iter=cfg.lbfgs_iter,
+            line_search_fn="strong_wolfe",
+            tolerance_change=1e-9,
         )
-        batch = {i: _batch(params[i]) for i in keep}
+
+        def objective(
+            s: torch.Tensor, xs: dict[int, torch.Tensor], refs: dict[int, torch.Tensor]
+        ) -> tuple[torch.Tensor, torch.Tensor]:
+            """Mean over frames of the fit's objective, and the prior's term."""
+            total = sum(
+                sum(
+                    evaluate_upper_body(
+                        pts[i],
+                        unpack_params(xs[i], refs[i]),
+                        s,
+                        fit_limits,
+                        fit_cfg,
+                        viewpoints_mm=view,
+                    ).values()
+                ).sum()
+                for i in keep
+            ) / len(keep)
+            return total, cfg.prior_weight * (prior_residuals(s, prior) ** 2).sum()
 
         def closure(
-            s: torch.Tensor = s,
-            batch: dict[int, UpperBodyParams] = batch,
+            z: torch.Tensor = z,
+            us: dict[int, torch.Tensor] = us,
+            refs: dict[int, torch.Tensor] = refs,
             opt: torch.optim.LBFGS = opt,
         ) -> torch.Tensor:
             opt.zero_grad()
-            data = sum(
-                sum(
-                    evaluate_upper_body(
-                        pts[i], batch[i], s, None, data_cfg, viewpoints_mm=view
-                    ).values()
-                )
-                for i in keep
-            ) / len(keep)
-            loss = data.sum() + cfg.prior_weight * (prior_residuals(s, prior) ** 2).sum()
+            xs = {i: u * _X_SCALE for i, u in us.items()}
+            data, pri = objective(mean + sd * z, xs, refs)
+            loss = data + pri
             loss.backward()
             return loss
 
         opt.step(closure)
-        sizes = s.detach().clamp(lo, hi)
+        sizes = (mean + sd * z.detach()).clamp(lo, hi)
+        xs = {i: u.detach() * _X_SCALE for i, u in us.items()}
         with torch.no_grad():
-            data = sum(
-                float(
-                    sum(
-                        evaluate_upper_body(
-                            pts[i], batch[i], sizes, None, data_cfg, viewpoints_mm=view
-                        ).values()
-                    )
-                )
-                for i in keep
-            ) / len(keep)
+            data, pri = objective(sizes, xs, refs)
             history.append(
-                {"data": data, "prior": float((prior_residuals(sizes, prior) ** 2).sum())}
+                {"data": float(data), "prior": float(pri / max(cfg.prior_weight, 1e-30))}
             )
         for i in keep:
-            res = fit_upper_body(
-                pts[i], batch[i], sizes, fit_limits, track_cfg.fit, viewpoints_mm=view
-            )
-            params[i] = res.params[0]
+            params[i] = unpack_params(xs[i], refs[i])[0]
+    for i in keep:  # the poses converged at the final sizes
+        res = fit_upper_body(
+            pts[i], _batch(params[i]), sizes, fit_limits, fit_cfg, viewpoints_mm=view
+        )
+        params[i] = res.params[0]
     final = UpperBodyTracker(sizes, track_cfg, limits, viewpoints_mm=viewpoints_mm)
     poses = []
     for i, (f, p) in enumerate(chosen):
         if i in params:
             final.last, final.need_search = params[i], False
         poses.append(final.step(f, p))
-    moved = (sizes - mean).abs() / torch.as_tensor(prior.sd, dtype=torch.float64)
+    moved = (sizes - mean).abs() / sd
     observed = tuple(n for n, m in zip(SIZE_NAMES, moved.tolist(), strict=True) if m >= 0.1)
     return CalibrationResult(
         sizes=sizes_from_tensor(sizes),
@@ -211,6 +237,10 @@ def calibrate_sizes(
         observed=observed,
         time_s=time.perf_counter() - t0,
     )
+
+
+#: Scale of the packed pose vector's entries in the joint optimisation (translations in cm).
+_X_SCALE = torch.tensor([1.0] * 3 + [10.0] * 3 + [1.0] * 10, dtype=torch.float64)
 
 
 def _batch(p: UpperBodyParams) -> UpperBodyParams:

@@ -448,6 +448,11 @@ def evaluate_upper_body(
     """
     cfg = UpperFitConfig() if cfg is None else cfg
     limits = _check_limits(limits, cfg)
+    if len(params.batch_shape) != 1:
+        raise ValueError(
+            f"params: expected batch shape (B,), got {tuple(params.batch_shape)}; index a "
+            "batch or add one (params[None] for a single pose)"
+        )
     dtype, device = params.thorax_rotvec.dtype, params.thorax_rotvec.device
     pts = as_float_tensor(points_mm, "points_mm").to(dtype=dtype, device=device)
     if pts.ndim != 2 or pts.shape[-1] != 3:
@@ -459,7 +464,7 @@ def evaluate_upper_body(
     if viewpoints_mm is not None:
         view = as_float_tensor(viewpoints_mm, "viewpoints_mm").to(dtype=dtype, device=device)
     obj = _Objective(pts, s, limits, cfg, view)
-    ref = params.shoulder_q
+    ref = params.shoulder_q.detach()  # detached: the gradient flows through the increments
     x = pack_params(params, ref)
     return obj.evaluate(x, ref)
 

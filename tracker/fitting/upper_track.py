@@ -96,7 +96,7 @@ class UpperTrackConfig:
     """At most this many points per frame after the grid (drawn with a seed of the frame)."""
     min_points: int = Field(150, ge=1)
     """Fewer points than this after background removal: the frame is ``no_data``."""
-    seed: int = 0
+    seed: int = Field(0, ge=0)
     """Seeds the draw of points (with the frame number)."""
     warm_max_iter: int = Field(12, ge=1)
     """Iterations of a warm-started frame's fit."""
@@ -187,7 +187,11 @@ def prepare_points(points_mm: np.ndarray, cfg: UpperTrackConfig, frame: int) -> 
     """The points a frame is fitted to ``(M, 3)`` float64 from ``(N, 3)`` world mm: non-finite
     rows dropped, a voxel grid of ``cfg.voxel_mm`` (open3d, centroid per voxel), then at most
     ``cfg.max_points`` drawn with the seed ``(cfg.seed, frame)``."""
-    pts = np.asarray(points_mm, dtype=np.float64).reshape(-1, 3)
+    pts = np.asarray(points_mm, dtype=np.float64)
+    if pts.size == 0:
+        pts = pts.reshape(0, 3)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise ValueError(f"points_mm: expected shape (N, 3) (world points, mm), got {pts.shape}")
     pts = pts[np.isfinite(pts).all(axis=1)]
     if cfg.voxel_mm > 0 and len(pts):
         import open3d as o3d
@@ -426,7 +430,7 @@ class UpperBodyTracker:
             d = surface_distance(pts, res.pose[i : i + 1])[0]
         return float((d.abs() > self.cfg.lost_distance_mm).double().mean())
 
-    def _warm(self, pts: torch.Tensor) -> UpperFitResult:
+    def _warm(self, pts: torch.Tensor) -> tuple[UpperFitResult, int]:
         cfg, last = self.cfg, self.last
         assert last is not None
         starts = [last]
@@ -443,7 +447,7 @@ class UpperBodyTracker:
         best = int(torch.argmin(res.objective))
         if float(res.objective[0]) <= float(res.objective[best]) * (1.0 + cfg.tie_tolerance):
             best = 0
-        return _select(res, torch.tensor([best]))
+        return _select(res, torch.tensor([best])), len(starts)
 
     def _search(self, pts: torch.Tensor) -> UpperFitResult:
         res = search_upper_body(
@@ -453,26 +457,30 @@ class UpperBodyTracker:
 
     def step(self, frame: int, points_mm: np.ndarray) -> UpperFramePose:
         """Fit one frame's cloud ``(N, 3)`` (world mm, background removed); never raises on bad
-        data (the row's status says what happened)."""
+        data (the row's status says what happened).
+
+        Raises:
+            ValueError: ``points_mm`` not of shape ``(N, 3)`` (a caller's mistake, not data).
+        """
         cfg = self.cfg
         t0 = time.perf_counter()
         pts_np = prepare_points(points_mm, cfg, frame)
         n = len(pts_np)
         if n < cfg.min_points:
             self.need_search = True
-            return self._record(frame, self.last, None, "no_data", "carry", n, 0, 0.0, t0)
+            return self._record(frame, self.last, None, "no_data", "carry", n, 0, math.nan, t0)
         pts = torch.as_tensor(pts_np, dtype=torch.float64)
-        starts = 1
         try:
             if self.need_search or self.last is None:
                 res, init = self._search(pts), "search"
                 starts = cfg.search_keep**2
             else:
-                res, init = self._warm(pts), "warm"
+                (res, starts), init = self._warm(pts), "warm"
             un = self._unexplained(pts, res, 0)
             status = "ok"
             if un > cfg.lost_fraction and init == "warm":
                 alt = self._search(pts)
+                starts += cfg.search_keep**2
                 un_alt = self._unexplained(pts, alt, 0)
                 if un_alt < un:
                     res, un, init = alt, un_alt, "search"

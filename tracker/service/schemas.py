@@ -6,7 +6,7 @@ Small bodies (a new session) are validated with these models; the big ones are p
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -25,6 +25,7 @@ __all__ = [
     "SessionCreate",
     "SessionCreated",
     "SessionInfo",
+    "UpperFramePoseModel",
 ]
 
 _FORBID = ConfigDict(extra="forbid")
@@ -153,13 +154,26 @@ class SessionCreate(BaseModel):
         "written by tracker.cameras.write_calibration (a scene's calibration.yaml). Needed for "
         "image frames; point-cloud frames work without it.",
     )
+    tracker: Literal["arm", "upper"] = Field(
+        "arm",
+        description="arm: the single arm, the torso pose given (T_world_thorax); upper: thorax "
+        "and both arms fitted from the data alone (sizes given or the prior's mean; image "
+        "frames have their background removed, point frames must hold the body only).",
+    )
     body: dict[str, Any] | None = Field(
         None,
         description="Arm sizes as in configs/body/default.yaml (tracker.body.ArmBody); "
-        "default: ArmBody().",
+        "default: ArmBody(). For tracker=arm only.",
     )
-    T_world_thorax: Matrix4 = Field(
-        description="4×4 torso pose, thorax → world, mm; frames may send their own."
+    sizes: dict[str, Any] | None = Field(
+        None,
+        description="Upper-body sizes (tracker.fitting.upper_body.UpperBodySizes fields, mm) "
+        "for tracker=upper; default: the anthropometric prior's mean (a 1750 mm adult).",
+    )
+    T_world_thorax: Matrix4 | None = Field(
+        None,
+        description="4×4 torso pose, thorax → world, mm; required for tracker=arm (frames may "
+        "send their own); not used by tracker=upper.",
     )
     limits: str | None = Field(
         None,
@@ -168,8 +182,10 @@ class SessionCreate(BaseModel):
     )
     config: list[str] = Field(
         default_factory=list,
-        description="TrackConfig overrides KEY=VALUE as for `armtrack track --set`, e.g. "
-        "'fit.max_iter=20', applied over the server's --config.",
+        description="Overrides KEY=VALUE as for `armtrack track --set`: of the TrackConfig "
+        "(tracker=arm, e.g. 'fit.max_iter=20', over the server's --config) or of the "
+        "UpperRunConfig (tracker=upper, e.g. 'track.max_points=800', over "
+        "configs/track/upper.yaml).",
     )
     initial_pose: InitialPose | None = Field(
         None, description="First frame's pose (used by fit.init auto/truth); default: search."
@@ -182,8 +198,11 @@ class SessionCreated(BaseModel):
     id: str
     cameras: list[str] = Field(description="Camera names an image frame-set must carry.")
     limits: str | None
-    prior: str = Field(description="The resolved fit.prior.")
-    config: dict[str, Any] = Field(description="The resolved TrackConfig.")
+    prior: str = Field(
+        description="The resolved fit.prior (tracker=arm); 'limits' or 'none' (tracker=upper)."
+    )
+    tracker: str = Field("arm", description="arm or upper.")
+    config: dict[str, Any] = Field(description="The resolved TrackConfig or UpperRunConfig.")
 
 
 class FramePoseModel(BaseModel):
@@ -207,13 +226,36 @@ class FramePoseModel(BaseModel):
     fit_time_s: float
 
 
+class UpperFramePoseModel(BaseModel):
+    """One frame of the upper body (tracker.fitting.upper_track.UpperFramePose; NaN → null;
+    sides right then left)."""
+
+    frame: int
+    status: str = Field(description="ok, reinit, lost or no_data.")
+    init: str = Field(description="warm, search, carry or failed.")
+    thorax_rotvec_rad: list[float | None]
+    thorax_translation_mm: list[float | None]
+    shoulder_quaternion_wxyz: list[list[float | None]]
+    elbow_flexion_deg: list[float | None]
+    pronation_deg: list[float | None]
+    joints_mm: dict[str, list[float | None]]
+    objective: float | None
+    terms: dict[str, float | None]
+    unexplained: float | None
+    limit_field: list[float | None]
+    n_points: int
+    starts: int
+    iterations: int
+    fit_time_s: float
+
+
 class SessionInfo(BaseModel):
     """``GET /v1/sessions/{id}`` answer."""
 
     id: str
     frames: int = Field(description="Frames fitted so far.")
     last_frame: int | None
-    last_pose: FramePoseModel | None
+    last_pose: FramePoseModel | UpperFramePoseModel | None
     cameras: list[str]
     limits: str | None
     prior: str
@@ -249,6 +291,6 @@ class FrameResponse(BaseModel):
 
     session: str
     frame: int
-    pose: FramePoseModel
+    pose: FramePoseModel | UpperFramePoseModel
     cloud_points: int = Field(description="Points in the frame's cloud (before arm selection).")
     timings_s: dict[str, float] = Field(description="decode, stereo, fit seconds in the server.")

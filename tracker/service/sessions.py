@@ -1,5 +1,10 @@
 """Tracking sessions of the service: one :class:`armtrack.tracker.fitting.sequence.SequenceTracker`
-each, plus what stays fixed over the sequence (rig, body, config, model, torso pose).
+(``tracker: arm``) or :class:`armtrack.tracker.fitting.upper_track.UpperBodyTracker`
+(``tracker: upper``) each, plus what stays fixed over the sequence (rig, sizes, config, model,
+torso pose). An upper-body session's image frames go through stereo and background removal
+(:func:`armtrack.tracker.sensing.segment.remove_background`); its point frames are taken as the
+body's points. Its sizes are given at creation or the anthropometric prior's mean: the
+calibration stage of ``armtrack track`` needs frames ahead, which a live session does not have.
 
 Frames of a session are fitted one at a time, in increasing ``frame`` order, and a failed fit
 leaves the session as it was (see :mod:`armtrack.tracker.service`).
@@ -27,7 +32,7 @@ from armtrack.config import ConfigError, config_to_dict, load_config
 from armtrack.errors import InputError
 from armtrack.fileio import json_safe
 from armtrack.tracker.fitting.body import ArmBody, load_body
-from armtrack.tracker.fitting.sequence import SequenceTracker, TrackConfig
+from armtrack.tracker.fitting.sequence import TrackConfig
 from armtrack.tracker.sensing.cameras import CalibrationError, Rig, read_calibration
 from armtrack.tracker.service.budget import FitBudget
 from armtrack.tracker.service.parse import ServiceError, as_transform, decode_image
@@ -69,17 +74,18 @@ class Session:
 
     Attributes:
         id: the session id (URL-safe).
-        tracker: the warm-started per-frame fitter.
-        cfg: the resolved tracking configuration.
+        tracker: the warm-started per-frame fitter (``SequenceTracker`` for ``kind`` arm,
+            ``UpperBodyTracker`` for upper).
+        cfg: the resolved tracking configuration (``TrackConfig`` / ``UpperRunConfig``).
         rig: the calibrated cameras (``None``: point-cloud frames only).
         cameras: camera names an image frame-set must carry (those of the rig's stereo pairs).
-        T_world_thorax: ``(4, 4)`` default torso pose, thorax → world, mm.
+        T_world_thorax: ``(4, 4)`` default torso pose, thorax → world, mm (arm only).
         limits_name: the joint-limit model's name (``None``: tracked without it).
     """
 
     id: str
-    tracker: SequenceTracker
-    cfg: TrackConfig
+    tracker: Any
+    cfg: Any
     rig: Rig | None
     cameras: tuple[str, ...]
     T_world_thorax: np.ndarray
@@ -90,6 +96,16 @@ class Session:
     last_pose: dict[str, Any] | None = None
     busy: bool = False
     created_s: float = field(default_factory=time.time)
+    kind: str = "arm"
+    """``arm`` (a :class:`SequenceTracker`, ``cfg`` a TrackConfig) or ``upper`` (an
+    :class:`~armtrack.tracker.fitting.upper_track.UpperBodyTracker`, ``cfg`` an UpperRunConfig)."""
+
+    @property
+    def prior(self) -> str:
+        """The resolved ``fit.prior`` (arm), or ``limits`` / ``none`` (upper)."""
+        if self.kind == "upper":
+            return "limits" if self.cfg.track.fit.use_limits else "none"
+        return str(self.cfg.fit.prior)
 
     def next_frame(self, frame: int | None) -> int:
         """Check the client's frame number: required (requests posted at the same time arrive
@@ -185,7 +201,10 @@ class Session:
         saved = _snapshot(self.tracker)
         t0 = time.perf_counter()
         try:
-            pose = self.tracker.step(frame, points_mm, T)
+            if self.kind == "upper":
+                pose = self.tracker.step(frame, points_mm)
+            else:
+                pose = self.tracker.step(frame, points_mm, T)
         except Exception as err:  # any failure of the fit: keep the session as it was
             _restore(self.tracker, saved)
             log.exception("session %s frame %s: the fit raised", self.id, frame)
@@ -217,9 +236,14 @@ class Session:
 
         assert self.rig is not None
         try:
-            return np.asarray(frame_point_cloud(images, self.rig, self.cfg.stereo).points)
+            pts = np.asarray(frame_point_cloud(images, self.rig, self.cfg.stereo).points)
         except (StereoError, ValueError) as err:
             raise ServiceError(422, f"images: stereo failed: {err}") from None
+        if self.kind == "upper":  # the whole body is fitted: the background must go first
+            from armtrack.tracker.sensing.segment import remove_background
+
+            pts = pts[remove_background(pts, self.rig, self.cfg.segment).kept]
+        return pts
 
     def info(self) -> dict[str, Any]:
         """``GET /v1/sessions/{id}``: frames so far, the last pose, cameras, model, prior."""
@@ -230,17 +254,18 @@ class Session:
             "last_pose": self.last_pose,
             "cameras": list(self.cameras),
             "limits": self.limits_name,
-            "prior": self.cfg.fit.prior,
+            "prior": self.prior,
+            "tracker": self.kind,
             "busy": self.busy,
         }
 
 
-def _snapshot(tracker: SequenceTracker) -> dict[str, Any]:
+def _snapshot(tracker: Any) -> dict[str, Any]:
     """A copy of the tracker's state (tensors cloned), for :func:`_restore`."""
     return {k: (v.clone() if isinstance(v, torch.Tensor) else v) for k, v in vars(tracker).items()}
 
 
-def _restore(tracker: SequenceTracker, saved: Mapping[str, Any]) -> None:
+def _restore(tracker: Any, saved: Mapping[str, Any]) -> None:
     vars(tracker).clear()
     vars(tracker).update(saved)
 
@@ -264,6 +289,16 @@ def build_session(
         ServiceError: 404 for an unknown model, 422 for a bad calibration, body, torso pose,
             initial pose or config override (the message is the config's, naming the key).
     """
+    if req.tracker == "upper":
+        return _build_upper_session(req, fields_set, models)
+    if req.T_world_thorax is None:
+        raise ServiceError(
+            422,
+            "T_world_thorax: required for tracker=arm (the torso pose, 4×4 thorax → world, "
+            "mm); or use tracker=upper, which fits the thorax too",
+        )
+    if req.sizes is not None:
+        raise ServiceError(422, "sizes: for tracker=upper; tracker=arm takes 'body'")
     T = as_transform(req.T_world_thorax, "T_world_thorax")
     if "limits" in fields_set:
         name = req.limits
@@ -297,24 +332,7 @@ def build_session(
         body = ArmBody() if req.body is None else load_body(req.body)
     except ConfigError as err:
         raise ServiceError(422, f"body: {err}") from None
-    rig = None if req.calibration is None else read_calibration_text(req.calibration)
-    cameras: tuple[str, ...] = ()
-    viewpoints = None
-    if rig is not None:
-        if not rig.pairs:
-            raise ServiceError(
-                422, "calibration: no stereo pairs ('pairs' key); image frames need at least one"
-            )
-        from armtrack.tracker.sensing.stereo import StereoError, rig_pairs
-
-        try:
-            rig_pairs(rig, cfg.stereo)
-        except (StereoError, ValueError) as err:
-            raise ServiceError(
-                422, f"calibration: a stereo pair cannot be rectified: {err}"
-            ) from None
-        cameras = tuple(sorted({c for pair in rig.pairs for c in pair}))
-        viewpoints = np.stack([c.center_mm for c in rig.cameras])
+    rig, cameras, viewpoints = _rig_from(req, cfg.stereo)
     truth_init = None
     if req.initial_pose is not None:
         q = np.asarray(req.initial_pose.shoulder_quaternion_wxyz, dtype=np.float64)
@@ -340,6 +358,99 @@ def build_session(
         cameras=cameras,
         T_world_thorax=T,
         limits_name=name,
+    )
+
+
+def _rig_from(req: SessionCreate, stereo: Any) -> tuple[Rig | None, tuple[str, ...], Any]:
+    """The session's rig (checked: pairs that rectify), its stereo cameras and viewpoints."""
+    rig = None if req.calibration is None else read_calibration_text(req.calibration)
+    if rig is None:
+        return None, (), None
+    if not rig.pairs:
+        raise ServiceError(
+            422, "calibration: no stereo pairs ('pairs' key); image frames need at least one"
+        )
+    from armtrack.tracker.sensing.stereo import StereoError, rig_pairs
+
+    try:
+        rig_pairs(rig, stereo)
+    except (StereoError, ValueError) as err:
+        raise ServiceError(422, f"calibration: a stereo pair cannot be rectified: {err}") from None
+    cameras = tuple(sorted({c for pair in rig.pairs for c in pair}))
+    return rig, cameras, np.stack([c.center_mm for c in rig.cameras])
+
+
+def _build_upper_session(
+    req: SessionCreate, fields_set: set[str], models: Mapping[str, Any]
+) -> Session:
+    """An upper-body session (:func:`build_session` with ``tracker: upper``)."""
+    from armtrack.tracker.fitting.upper_body import (
+        UpperBodySizes,
+        anthropometric_prior,
+        sizes_from_tensor,
+    )
+    from armtrack.tracker.fitting.upper_track import UpperBodyTracker
+    from armtrack.tracker.stages.upper_track import UpperRunConfig, load_upper_run_config
+
+    if req.body is not None or req.initial_pose is not None:
+        raise ServiceError(
+            422,
+            "body / initial_pose: for tracker=arm; tracker=upper takes 'sizes' and searches "
+            "its first frame",
+        )
+    name = req.limits if "limits" in fields_set else next(iter(models), None)
+    model = None
+    if name is not None:
+        if name not in models:
+            raise ServiceError(
+                404, f"limits: no model named {name!r}; loaded models are {sorted(models)}"
+            )
+        model = models[name]
+        try:
+            check_limits_model(model, f"limits: model {name!r}")
+        except InputError as err:
+            raise ServiceError(422, str(err)) from None
+        if getattr(model, "side", "right") != "right":
+            raise ServiceError(
+                422,
+                f"limits: model {name!r} is a {model.side} shoulder; tracker=upper takes the "
+                "right-shoulder model for both arms",
+            )
+    overrides = [str(s) for s in req.config]
+    if model is None and not any(
+        s.split("=", 1)[0].strip() == "track.fit.use_limits" for s in overrides
+    ):
+        overrides.append("track.fit.use_limits=false")
+    try:
+        base = load_upper_run_config()
+        cfg = load_config(UpperRunConfig, config_to_dict(base), overrides)
+    except ConfigError as err:
+        raise ServiceError(422, f"config: {err}") from None
+    if model is None and cfg.track.fit.use_limits:
+        raise ServiceError(
+            422,
+            "config: track.fit.use_limits=true needs a joint-limit model, but limits is null; "
+            "name a loaded model or set track.fit.use_limits=false",
+        )
+    try:
+        sizes = (
+            sizes_from_tensor(torch.as_tensor(anthropometric_prior().mean))
+            if req.sizes is None
+            else load_config(UpperBodySizes, req.sizes)
+        )
+    except (ConfigError, ValueError) as err:
+        raise ServiceError(422, f"sizes: {err}") from None
+    rig, cameras, viewpoints = _rig_from(req, cfg.stereo)
+    tracker = UpperBodyTracker(sizes, cfg.track, model, viewpoints_mm=viewpoints)
+    return Session(
+        id=secrets.token_urlsafe(9),
+        tracker=tracker,
+        cfg=cfg,
+        rig=rig,
+        cameras=cameras,
+        T_world_thorax=np.eye(4),
+        limits_name=name,
+        kind="upper",
     )
 
 

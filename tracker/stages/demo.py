@@ -1,9 +1,11 @@
 """The demo chain (``armtrack demo``): synthetic subject → model → eval → picture, then the
-bundled inverted-arm scene tracked with and without the model."""
+bundled inverted-arm scene tracked with and without the model, then the upper-body inverted arm
+rendered and tracked from its images alone with and without the model."""
 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import logging
 import time
 from collections.abc import Callable, Iterator
@@ -18,8 +20,11 @@ __all__ = [
     "QUICK_SUBJECT",
     "TRACK_FIGURE_FRAMES",
     "TRACK_SCENE",
+    "UPPER_FIGURE_FRAMES",
+    "UPPER_SCENE",
     "run_limits_demo",
     "run_track_demo",
+    "run_upper_demo",
 ]
 
 log = logging.getLogger(__name__)
@@ -37,6 +42,9 @@ QUICK_FIT = {"guided": {"steps": 60, "refine_rounds": 0, "grid": 48}}
 #: The demo's tracking scene (bundled, pre-rendered) and the frames of its comparison figure.
 TRACK_SCENE = "sample_scenes/inverted_arm"
 TRACK_FIGURE_FRAMES = (0, 13, 26, 39)
+#: The upper-body demo's scene file (rendered on demand) and its comparison figure's frames.
+UPPER_SCENE = "sample_scenes/upper_inverted_arm/scene.yaml"
+UPPER_FIGURE_FRAMES = (0, 20, 32, 39)
 
 
 @contextlib.contextmanager
@@ -167,3 +175,59 @@ def run_track_demo(
     write_json(out / "metrics.json", metrics)
     figures = [p for r in runs.values() for p in r["figures"]]
     return {"metrics": metrics, "runs": runs, "figures": figures, "seconds": seconds}
+
+
+def run_upper_demo(
+    out_dir: str | Path,
+    model_path: str | Path,
+    *,
+    quick: bool = False,
+    status: Callable[[str], Any] | None = None,
+) -> dict[str, Any]:
+    """Render the upper-body inverted arm (``DIR/scenes/upper_inverted_arm``; frames already
+    rendered are kept) and track it from its images with and without the model
+    (:func:`armtrack.tracker.stages.upper_track.compare_upper_with_without_limits`, the bundled
+    ``configs/track/upper.yaml``) into ``DIR/upper_track/``. ``quick`` renders and tracks the
+    first 4 frames with a 3-frame calibration.
+
+    Returns:
+        ``{"metrics": {"with_limits", "without_limits"}, "run": comparison dict, "seconds"}``.
+    """
+    from armtrack.resources import default_path
+    from armtrack.tracker.stages.scenes import render_scene_file
+    from armtrack.tracker.stages.upper_track import (
+        compare_upper_with_without_limits,
+        load_upper_run_config,
+    )
+
+    st = status or _no_status
+    out = Path(out_dir)
+    model = load_limits_model(model_path)
+    frames = range(4) if quick else None
+    seconds: dict[str, float] = {}
+    t0 = time.perf_counter()
+    scene_out = out / "scenes" / "upper_inverted_arm"
+    with st("rendering the upper-body inverted arm…"):
+        render_scene_file(
+            default_path(UPPER_SCENE),
+            scene_out,
+            frames=None if frames is None else list(frames),
+            depth=False,
+        )
+    seconds["render"] = time.perf_counter() - t0
+    overrides = ["calibration.frames=3", "calibration.stride=1"] if quick else []
+    cfg = load_upper_run_config(None, overrides)
+    if not quick:
+        cfg = dataclasses.replace(cfg, figure_frames=UPPER_FIGURE_FRAMES)
+    t0 = time.perf_counter()
+    with st("tracking the upper body from its images, with and without limits…"):
+        run = compare_upper_with_without_limits(
+            scene_out,
+            out / "upper_track",
+            model,
+            cfg,
+            frames=None if frames is None else list(frames),
+            limits_path=str(model_path),
+        )
+    seconds["upper_track"] = time.perf_counter() - t0
+    return {"metrics": run["metrics"] or {}, "run": run, "seconds": seconds}

@@ -323,7 +323,8 @@ def track_upper_scene(
     todo = select_frames(frames, available)
     if not todo:
         raise InputError(f"{sd.root}: no frames to track (images under images/{rig.names[0]}/)")
-    check_image_sizes(sd, rig, todo[0], cams)
+    present = [c for c in cams if sd.image_path(c, todo[0]).is_file()]
+    check_image_sizes(sd, rig, todo[0], present)  # a camera may miss some frames
     if clouds_dir is not None:
         missing = [f for f in todo if not (Path(clouds_dir) / f"{f:06d}.ply").is_file()]
         if missing:
