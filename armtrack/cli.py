@@ -25,6 +25,7 @@ COMMAND_MODULES = (
     "armtrack.tracker.cli.batch",
     "armtrack.tracker.cli.serve",
     "armtrack.tracker.cli.calib",
+    "armtrack.tracker.cli.export",
 )
 
 app = typer.Typer(
