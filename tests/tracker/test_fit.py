@@ -332,10 +332,13 @@ def test_config_unknown_key_and_shipped_configs() -> None:
         load_config(FitConfig, {"prior": "both", "wieght": 1})
     from armtrack.tracker.fitting.sequence import TrackConfig
 
+    from armtrack.tracker.stages.upper_track import UpperRunConfig
+
     for path in sorted((REPO / "configs" / "track").glob("*.yaml")):
         if path.name.endswith("_scene.yaml"):
             continue
-        load_config(TrackConfig, path)
+        # the upper body's run config is its own type; the rest are single-arm TrackConfigs
+        load_config(UpperRunConfig if path.name == "upper.yaml" else TrackConfig, path)
 
 
 @pytest.mark.parametrize(

@@ -845,3 +845,77 @@ def test_cli_serve_subprocess(model_path: Path, model, tmp_path: Path) -> None: 
             proc.kill()
             proc.wait(20)
             raise AssertionError("armtrack serve did not stop on SIGTERM") from None
+
+
+def _upper_clouds(n: int) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Clouds of the upper-body model's own exposed surface (a 25 mm grid) along a short motion,
+    and the true joints ``(6, 3)`` of each frame."""
+    import open3d as o3d
+
+    from armtrack.limits.rotations import compose_swing_twist
+    from armtrack.tracker.fitting.upper_body import UpperBodySizes
+    from armtrack.tracker.fitting.upper_kinematics import UpperBodyParams, forward_upper_body
+    from armtrack.tracker.fitting.upper_surface import surface_samples
+
+    clouds, joints = [], []
+    R = torch.tensor([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]], dtype=torch.float64)
+    from armtrack.limits.rotations import matrix_to_quaternion
+
+    q = matrix_to_quaternion(R)
+    rv = 2.0 * torch.atan2(q[1:].norm(), q[0]) * q[1:] / q[1:].norm()
+    for k in range(n):
+        p = UpperBodyParams(
+            rv,
+            torch.tensor([10.0 * k, 0.0, 50.0], dtype=torch.float64),
+            compose_swing_twist(
+                torch.tensor([50.0 + 3 * k, 30.0], dtype=torch.float64),
+                torch.tensor([60.0, 80.0], dtype=torch.float64),
+                torch.tensor([0.0, 10.0], dtype=torch.float64),
+            ),
+            torch.deg2rad(torch.tensor([70.0 - 5 * k, 50.0], dtype=torch.float64)),
+            torch.zeros(2, dtype=torch.float64),
+        )
+        pose = forward_upper_body(p, UpperBodySizes())
+        ss = surface_samples(pose, 14)
+        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(ss.points_mm[ss.exposed].numpy()))
+        clouds.append(np.asarray(pc.voxel_down_sample(25.0).points))
+        joints.append(pose.joints_mm.numpy())
+    return clouds, joints
+
+
+def test_upper_body_session_of_point_clouds(client: httpx.Client) -> None:
+    """tracker=upper: no torso pose needed; the thorax and both arms are fitted from the points
+    (searched on the first frame, warm after) close to the truth; bad bodies get a 422 naming
+    the field."""
+    clouds, joints = _upper_clouds(2)
+    quick = ["track.search_keep=2", "track.max_points=600"]
+    body = {"tracker": "upper", "sizes": {}, "config": quick}
+    r = client.post("/v1/sessions", json=body)
+    assert r.status_code == 201, r.text
+    s = r.json()
+    assert s["tracker"] == "upper" and s["prior"] == "limits" and s["limits"] == "quick"
+    poses = []
+    for i, c in enumerate(clouds):
+        r = client.post(f"/v1/sessions/{s['id']}/frames", json={"points": c.tolist(), "frame": i})
+        assert r.status_code == 200, r.text
+        poses.append(r.json()["pose"])
+    assert [p["init"] for p in poses] == ["search", "warm"]
+    assert [p["status"] for p in poses] == ["ok", "ok"]
+    for p, j in zip(poses, joints, strict=True):
+        got = np.array(list(p["joints_mm"].values()))
+        assert np.linalg.norm(got - j, axis=1).mean() < 15.0
+    info = client.get(f"/v1/sessions/{s['id']}").json()
+    assert info["tracker"] == "upper" and info["last_pose"]["frame"] == 1
+    assert info["last_pose"] == poses[-1]
+    # mistakes: an arm-only field, a torso pose missing for an arm session, a bad size
+    for bad, field in (
+        ({"tracker": "upper", "body": {}}, "body"),
+        ({"tracker": "arm"}, "T_world_thorax"),
+        ({"tracker": "upper", "sizes": {"upper_arm_length_mm": -3}}, "sizes"),
+        (
+            {"tracker": "upper", "limits": None, "config": ["track.fit.use_limits=true"]},
+            "use_limits",
+        ),
+    ):
+        r = client.post("/v1/sessions", json=bad)
+        assert r.status_code == 422 and field in _detail(r), (bad, r.text)

@@ -20,9 +20,12 @@ from typing import Any
 from armtrack.fileio import atomic_write
 from armtrack.tracker.experiments.backends import BatchError
 from armtrack.tracker.experiments.experiment import Plan, Task
-from armtrack.tracker.experiments.report_data import LEADING_COLUMNS, METRIC_COLUMNS
+from armtrack.tracker.experiments.report_data import (
+    LEADING_COLUMNS,
+    METRIC_COLUMNS,
+    summary_values,
+)
 from armtrack.tracker.experiments.report_data import TIMING_COLUMNS as _TIMING_VALUE_COLUMNS
-from armtrack.tracker.fitting.upper_metrics import summary_values
 
 __all__ = [
     "LABEL_COLUMNS",

@@ -52,12 +52,10 @@ __all__ = [
     "BACKWARDS_ELBOW_DEG",
     "HALF_TURN_DEG",
     "OBSERVABLE_FLEXION_DEG",
-    "UPPER_METRIC_COLUMNS",
     "UpperBodyTrack",
     "per_frame_errors",
     "size_errors",
     "summarise",
-    "summary_values",
     "upper_body_metrics",
 ]
 
@@ -347,42 +345,3 @@ def upper_body_metrics(
     if est_sizes is not None and true_sizes is not None:
         out["sizes"] = size_errors(est_sizes, true_sizes)
     return out
-
-
-#: The flat headline values of an upper-body metrics dict (batch ``summary.csv`` columns), in
-#: order: :func:`summary_values` names each after where it comes from.
-UPPER_METRIC_COLUMNS = (
-    "half_turn_rate",
-    "backwards_elbow_rate",
-    "mpjpe_mm_mean",
-    "right_twist_deg_median",
-    "left_twist_deg_median",
-    "thorax_position_mm_median",
-    "thorax_orientation_deg_median",
-    "sizes_max_abs_percent",
-)
-
-
-def summary_values(metrics: Mapping[str, object]) -> dict[str, float | None]:
-    """:data:`UPPER_METRIC_COLUMNS` → value of a :func:`upper_body_metrics` dict (``None``
-    where it has none): ``half_turn`` and ``backwards_elbow`` rates, the mean MPJPE, each arm's
-    median twist error, the thorax's median errors and the largest body-size error."""
-
-    def get(*path: str) -> float | None:
-        node: object = metrics
-        for p in path:
-            if not isinstance(node, Mapping) or p not in node:
-                return None
-            node = node[p]
-        return None if node is None else float(node)  # type: ignore[arg-type]
-
-    return {
-        "half_turn_rate": get("half_turn", "rate"),
-        "backwards_elbow_rate": get("backwards_elbow", "rate"),
-        "mpjpe_mm_mean": get("mpjpe_mm", "mean"),
-        "right_twist_deg_median": get("arms", "right", "twist_deg", "median"),
-        "left_twist_deg_median": get("arms", "left", "twist_deg", "median"),
-        "thorax_position_mm_median": get("thorax_position_mm", "median"),
-        "thorax_orientation_deg_median": get("thorax_orientation_deg", "median"),
-        "sizes_max_abs_percent": get("sizes", "max_abs_percent"),
-    }

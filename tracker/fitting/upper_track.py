@@ -216,7 +216,8 @@ def thorax_from_cloud(
     The top of the head (the 99.5th percentile of height) less the head's height above IJ in
     ``sizes`` gives IJ's height; the chest (the points from 50 to 350 mm below it) gives the
     horizontal centre (median) and, by its principal axes, the shoulders' line (thorax Z); the
-    thorax faces (X) the side of the chest where the cameras are, or the other with ``flip``.
+    thorax faces (X) the side of the chest where the cameras are (world +Y without cameras, the
+    synthetic scenes' convention), or the other with ``flip``.
 
     Returns:
         ``(R_world_thorax (3, 3), IJ (3,) mm)``, float64.
@@ -236,7 +237,7 @@ def thorax_from_cloud(
     toward = (
         np.mean(np.asarray(cameras_mm, dtype=np.float64)[:, :2], axis=0) - c
         if cameras_mm is not None and len(cameras_mm)
-        else np.array([0.0, -1.0])
+        else np.array([0.0, 1.0])  # no cameras: +Y, where the synthetic scenes face
     )
     if forward @ toward < 0:
         forward = -forward

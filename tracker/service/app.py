@@ -56,7 +56,8 @@ from armtrack.tracker.service.parse import (
     parse_octet_stream,
 )
 from armtrack.tracker.service.security import AccessLog, BearerAuth
-from armtrack.tracker.service.sessions import SessionStore, build_session
+from armtrack.tracker.service.sessions import SessionStore
+from armtrack.tracker.service.upper_sessions import build_any_session
 
 __all__ = ["DEFAULT_MAX_REQUEST_BYTES", "create_app", "load_models"]
 
@@ -425,7 +426,7 @@ def create_app(
         except ValidationError as err:
             raise ServiceError(422, format_validation(err.errors())) from None
         session = await run_in_threadpool(
-            build_session, req, set(req.model_fields_set), loaded, base_cfg
+            build_any_session, req, set(req.model_fields_set), loaded, base_cfg
         )
         store.add(session, getattr(request.state, "client", ""))
         request.state.session = session.id

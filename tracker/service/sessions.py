@@ -45,6 +45,7 @@ __all__ = [
     "SessionStore",
     "build_session",
     "read_calibration_text",
+    "rig_from_request",
 ]
 
 log = logging.getLogger(__name__)
@@ -290,7 +291,9 @@ def build_session(
             initial pose or config override (the message is the config's, naming the key).
     """
     if req.tracker == "upper":
-        return _build_upper_session(req, fields_set, models)
+        raise ServiceError(
+            422, "tracker: upper sessions are built by service.upper_sessions.build_upper_session"
+        )
     if req.T_world_thorax is None:
         raise ServiceError(
             422,
@@ -332,7 +335,7 @@ def build_session(
         body = ArmBody() if req.body is None else load_body(req.body)
     except ConfigError as err:
         raise ServiceError(422, f"body: {err}") from None
-    rig, cameras, viewpoints = _rig_from(req, cfg.stereo)
+    rig, cameras, viewpoints = rig_from_request(req, cfg.stereo)
     truth_init = None
     if req.initial_pose is not None:
         q = np.asarray(req.initial_pose.shoulder_quaternion_wxyz, dtype=np.float64)
@@ -361,7 +364,7 @@ def build_session(
     )
 
 
-def _rig_from(req: SessionCreate, stereo: Any) -> tuple[Rig | None, tuple[str, ...], Any]:
+def rig_from_request(req: SessionCreate, stereo: Any) -> tuple[Rig | None, tuple[str, ...], Any]:
     """The session's rig (checked: pairs that rectify), its stereo cameras and viewpoints."""
     rig = None if req.calibration is None else read_calibration_text(req.calibration)
     if rig is None:
@@ -378,80 +381,6 @@ def _rig_from(req: SessionCreate, stereo: Any) -> tuple[Rig | None, tuple[str, .
         raise ServiceError(422, f"calibration: a stereo pair cannot be rectified: {err}") from None
     cameras = tuple(sorted({c for pair in rig.pairs for c in pair}))
     return rig, cameras, np.stack([c.center_mm for c in rig.cameras])
-
-
-def _build_upper_session(
-    req: SessionCreate, fields_set: set[str], models: Mapping[str, Any]
-) -> Session:
-    """An upper-body session (:func:`build_session` with ``tracker: upper``)."""
-    from armtrack.tracker.fitting.upper_body import (
-        UpperBodySizes,
-        anthropometric_prior,
-        sizes_from_tensor,
-    )
-    from armtrack.tracker.fitting.upper_track import UpperBodyTracker
-    from armtrack.tracker.stages.upper_track import UpperRunConfig, load_upper_run_config
-
-    if req.body is not None or req.initial_pose is not None:
-        raise ServiceError(
-            422,
-            "body / initial_pose: for tracker=arm; tracker=upper takes 'sizes' and searches "
-            "its first frame",
-        )
-    name = req.limits if "limits" in fields_set else next(iter(models), None)
-    model = None
-    if name is not None:
-        if name not in models:
-            raise ServiceError(
-                404, f"limits: no model named {name!r}; loaded models are {sorted(models)}"
-            )
-        model = models[name]
-        try:
-            check_limits_model(model, f"limits: model {name!r}")
-        except InputError as err:
-            raise ServiceError(422, str(err)) from None
-        if getattr(model, "side", "right") != "right":
-            raise ServiceError(
-                422,
-                f"limits: model {name!r} is a {model.side} shoulder; tracker=upper takes the "
-                "right-shoulder model for both arms",
-            )
-    overrides = [str(s) for s in req.config]
-    if model is None and not any(
-        s.split("=", 1)[0].strip() == "track.fit.use_limits" for s in overrides
-    ):
-        overrides.append("track.fit.use_limits=false")
-    try:
-        base = load_upper_run_config()
-        cfg = load_config(UpperRunConfig, config_to_dict(base), overrides)
-    except ConfigError as err:
-        raise ServiceError(422, f"config: {err}") from None
-    if model is None and cfg.track.fit.use_limits:
-        raise ServiceError(
-            422,
-            "config: track.fit.use_limits=true needs a joint-limit model, but limits is null; "
-            "name a loaded model or set track.fit.use_limits=false",
-        )
-    try:
-        sizes = (
-            sizes_from_tensor(torch.as_tensor(anthropometric_prior().mean))
-            if req.sizes is None
-            else load_config(UpperBodySizes, req.sizes)
-        )
-    except (ConfigError, ValueError) as err:
-        raise ServiceError(422, f"sizes: {err}") from None
-    rig, cameras, viewpoints = _rig_from(req, cfg.stereo)
-    tracker = UpperBodyTracker(sizes, cfg.track, model, viewpoints_mm=viewpoints)
-    return Session(
-        id=secrets.token_urlsafe(9),
-        tracker=tracker,
-        cfg=cfg,
-        rig=rig,
-        cameras=cameras,
-        T_world_thorax=np.eye(4),
-        limits_name=name,
-        kind="upper",
-    )
 
 
 #: Seconds a client is told to wait (``Retry-After``) when every session it could wait for is

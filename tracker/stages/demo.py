@@ -184,8 +184,8 @@ def run_upper_demo(
     quick: bool = False,
     status: Callable[[str], Any] | None = None,
 ) -> dict[str, Any]:
-    """Render the upper-body inverted arm (``DIR/scenes/upper_inverted_arm``; frames already
-    rendered are kept) and track it from its images with and without the model
+    """Render the upper-body inverted arm into ``DIR/scenes/upper_inverted_arm`` (skipped when
+    that folder already holds this scene's frames) and track it from its images with and without the model
     (:func:`armtrack.tracker.stages.upper_track.compare_upper_with_without_limits`, the bundled
     ``configs/track/upper.yaml``) into ``DIR/upper_track/``. ``quick`` renders and tracks the
     first 4 frames with a 3-frame calibration.
@@ -199,6 +199,8 @@ def run_upper_demo(
         compare_upper_with_without_limits,
         load_upper_run_config,
     )
+    from armtrack.tracker.synthetic.scene_dir import SceneDir
+    from armtrack.tracker.synthetic.upper_scene import load_upper_scene
 
     st = status or _no_status
     out = Path(out_dir)
@@ -207,13 +209,13 @@ def run_upper_demo(
     seconds: dict[str, float] = {}
     t0 = time.perf_counter()
     scene_out = out / "scenes" / "upper_inverted_arm"
-    with st("rendering the upper-body inverted arm…"):
-        render_scene_file(
-            default_path(UPPER_SCENE),
-            scene_out,
-            frames=None if frames is None else list(frames),
-            depth=False,
-        )
+    scene = load_upper_scene(default_path(UPPER_SCENE))
+    wanted = list(scene.frames if frames is None else frames)
+    sd = SceneDir(scene_out)
+    have = set(sd.frames()) if sd.calibration_yaml.is_file() else set()
+    if sd.truth_fingerprint() != scene.fingerprint() or not set(wanted) <= have:
+        with st("rendering the upper-body inverted arm…"):
+            render_scene_file(scene, scene_out, frames=wanted, depth=False, overwrite=True)
     seconds["render"] = time.perf_counter() - t0
     overrides = ["calibration.frames=3", "calibration.stride=1"] if quick else []
     cfg = load_upper_run_config(None, overrides)

@@ -1,0 +1,292 @@
+"""The upper-body fit's objective: its settings (:class:`UpperFitConfig`) and its residuals,
+Jacobians and normal equations (``_Objective``), shared by :func:`~armtrack.tracker.fitting.upper_fit.fit_upper_body`
+and :func:`~armtrack.tracker.fitting.upper_fit.evaluate_upper_body` (which document the
+objective's terms).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import torch
+import torch.autograd.forward_ad as fwAD
+from pydantic import Field
+from pydantic.dataclasses import dataclass as pydantic_dataclass
+
+from armtrack.config import STRICT
+from armtrack.limits.model import JointLimitModel
+from armtrack.tracker.fitting.surface import robust_kernel
+from armtrack.tracker.fitting.upper_kinematics import (
+    N_DOF,
+    UpperBodyPose,
+    forward_upper_body,
+    unpack_params,
+)
+from armtrack.tracker.fitting.upper_surface import surface_distance, surface_samples
+
+__all__ = ["TERM_NAMES", "UpperFitConfig"]
+
+#: The objective's terms (:attr:`UpperFitResult.terms`), each weighted; their sum is the objective.
+TERM_NAMES = ("data", "model_to_data", "shoulder", "elbow", "pronation")
+
+
+@pydantic_dataclass(config=STRICT)
+class UpperFitConfig:
+    """How one frame's upper body is fitted (lengths in mm, angles in degrees)."""
+
+    use_limits: bool = True
+    """The three priors (shoulder joint-limit field, elbow range, pronation range) on; ``False``
+    turns exactly these off (``--no-limits``): same optimiser, data, starts and iterations."""
+    robust: Literal["geman_mcclure", "huber", "truncated"] = "geman_mcclure"
+    """Robust kernel of both data terms (:func:`armtrack.tracker.fitting.surface.robust_kernel`)."""
+    robust_scale_mm: float = Field(25.0, gt=0.0)
+    """Scale σ of the robust kernel, mm."""
+    data_weight: float = Field(1.0, ge=0.0)
+    """Weight ``w_d`` of the data → model term (mean robust cost per cloud point)."""
+    model_to_data_weight: float = Field(0.5, ge=0.0)
+    """Weight ``w_m`` of the model → data term (mean robust cost per used surface sample; 0 off)."""
+    model_samples_density: int = Field(4, ge=2)
+    """``density`` of :func:`armtrack.tracker.fitting.upper_surface.surface_samples` for the
+    model → data term (4: about 520 samples, 400 of them exposed)."""
+    visible_cos: float = 0.2
+    """With viewpoints given, a sample is used when the cosine between its normal and the
+    direction to some camera exceeds this (no occlusion test)."""
+    shoulder_weight: float = Field(1.0, ge=0.0)
+    """Weight ``w_s`` of ``model.penalty(q)`` per arm (≈ radians² outside the learned range)."""
+    elbow_weight: float = Field(10.0, ge=0.0)
+    """Weight ``w_e`` of the elbow-range penalty (radians² outside the range), per arm."""
+    elbow_min_deg: float = 0.0
+    """Smallest elbow flexion of the range (0: straight). The default range 0–150° is the normal
+    elbow range of motion of the AAOS tables (Norkin & White, *Measurement of Joint Motion*)."""
+    elbow_max_deg: float = 150.0
+    """Largest elbow flexion of the range."""
+    pronation_weight: float = Field(10.0, ge=0.0)
+    """Weight ``w_p`` of the pronation-range penalty (radians² outside the range), per arm."""
+    pronation_min_deg: float = -90.0
+    """Largest supination (negative pronation, from thumb up). The normal ranges of the AAOS
+    tables (Norkin & White) are about 80° of supination and 80° of pronation; ±90° leaves a
+    margin for the hand model's pronation not being the forearm's exactly."""
+    pronation_max_deg: float = 90.0
+    """Largest pronation from thumb up (palm down at +90°)."""
+    max_iter: int = Field(30, ge=1)
+    """Levenberg–Marquardt iterations (each: one Jacobian, up to ``max_retries`` trial steps)."""
+    max_retries: int = Field(6, ge=1)
+    """Trial steps per iteration, the damping growing after each rejected one."""
+    lm_lambda: float = Field(1e-3, gt=0.0)
+    """Initial damping, relative to the Gauss–Newton Hessian's diagonal (Marquardt scaling)."""
+    lm_min_diag: float = Field(1e-9, ge=0.0)
+    """Floor of the damping's diagonal, as a fraction of its largest entry: an unobservable
+    direction (the twist of a straight arm seen without its hand) is damped, not left free."""
+    tolerance_cost: float = Field(1e-6, gt=0.0)
+    """Converged when an accepted step lowers the objective by less than this fraction."""
+    tolerance_step_rad: float = Field(1e-6, gt=0.0)
+    """Converged when every angle of the step is below this (radians)..."""
+    tolerance_step_mm: float = Field(1e-3, gt=0.0)
+    """...and every translation of the step below this (mm)."""
+    jacobian: Literal["auto", "differences", "forward_ad"] = "auto"
+    """How the residuals' Jacobians are computed: ``differences`` (forward differences, all 17
+    parameter sets of an element in one batched evaluation; the fastest on the CPU),
+    ``forward_ad`` (16 tangents in one batched forward-mode autograd pass: exact, about 3× slower
+    on the CPU), ``auto``: differences in float64, forward-mode in float32 (where a difference
+    step cannot be both small and above the rounding of world coordinates)."""
+
+    def __post_init__(self) -> None:
+        for name in ("elbow", "pronation"):
+            lo, hi = getattr(self, f"{name}_min_deg"), getattr(self, f"{name}_max_deg")
+            if not lo < hi:
+                raise ValueError(
+                    f"{name}_min_deg / {name}_max_deg: expected min < max, got {lo:g} and {hi:g}"
+                )
+
+
+def _irls_weight(r: torch.Tensor, kind: str, scale: float) -> torch.Tensor:
+    """``ρ'(r) / (2 r)`` of :func:`robust_kernel`: the weight of residual ``r`` in the step."""
+    s2 = scale * scale
+    if kind == "geman_mcclure":
+        return s2 / (r * r + s2) ** 2
+    if kind == "truncated":
+        return torch.where(r.abs() < scale, torch.full_like(r, 1.0 / s2), torch.zeros_like(r))
+    a = r.abs()
+    return torch.where(a <= scale, torch.full_like(r, 0.5 / s2), 0.5 / (scale * a.clamp_min(1e-12)))
+
+
+def _range_residual(x: torch.Tensor, lo: float, hi: float) -> torch.Tensor:
+    return torch.relu(lo - x) + torch.relu(x - hi)
+
+
+@dataclass(frozen=True)
+class _Association:
+    """Model → data pairs fixed at a linearisation point: per element the nearest cloud point
+    ``(B, M)`` of each surface sample and the samples used ``(B, M)`` (0/1 in the dtype)."""
+
+    nearest: torch.Tensor
+    used: torch.Tensor
+
+    def repeat(self, k: int) -> _Association:
+        return _Association(self.nearest.repeat_interleave(k, 0), self.used.repeat_interleave(k, 0))
+
+
+class _Objective:
+    """The objective of one frame as residuals of packed parameters ``x (B, 16)`` about reference
+    shoulder quaternions ``ref (B, 2, 4)``."""
+
+    def __init__(
+        self,
+        points: torch.Tensor,
+        sizes: torch.Tensor,
+        limits: JointLimitModel | None,
+        cfg: UpperFitConfig,
+        viewpoints: torch.Tensor | None,
+    ) -> None:
+        self.points, self.sizes, self.cfg, self.viewpoints = points, sizes, cfg, viewpoints
+        self.limits = limits if cfg.use_limits else None
+        self.use_m2d = cfg.model_to_data_weight > 0 and points.shape[0] > 0
+        self.ranges = (
+            (math.radians(cfg.elbow_min_deg), math.radians(cfg.elbow_max_deg)),
+            (math.radians(cfg.pronation_min_deg), math.radians(cfg.pronation_max_deg)),
+        )
+
+    def _samples(self, pose: UpperBodyPose) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        ss = surface_samples(pose, self.cfg.model_samples_density)
+        return ss.points_mm, ss.normals, ss.exposed
+
+    def associate(self, x: torch.Tensor, ref: torch.Tensor) -> _Association | None:
+        """Nearest cloud points and used samples at ``x`` (no autograd)."""
+        if not self.use_m2d:
+            return None
+        with torch.no_grad():
+            pose = forward_upper_body(unpack_params(x, ref), self.sizes)
+            s, n, exposed = self._samples(pose)
+            used = exposed
+            if self.viewpoints is not None:
+                to_cam = self.viewpoints[None, None] - s[..., None, :]
+                cos = (n[..., None, :] * to_cam).sum(-1) / torch.linalg.vector_norm(to_cam, dim=-1)
+                used = used & (cos.amax(-1) > self.cfg.visible_cos)
+            nearest = torch.cdist(s, self.points[None].expand(s.shape[0], -1, -1)).argmin(-1)
+        return _Association(nearest, used.to(s.dtype))
+
+    def residuals(
+        self, x: torch.Tensor, ref: torch.Tensor, assoc: _Association | None
+    ) -> dict[str, torch.Tensor]:
+        """Residuals ``(B, n)`` per term: ``data`` and ``model_to_data`` distances (mm), and the
+        priors' square roots ``shoulder``, ``elbow``, ``pronation`` (weights included)."""
+        cfg = self.cfg
+        params = unpack_params(x, ref)
+        pose = forward_upper_body(params, self.sizes)
+        B = x.shape[0]
+        empty = x.new_zeros(B, 0)
+        out = dict.fromkeys(TERM_NAMES, empty)
+        if self.points.shape[0]:
+            out["data"] = surface_distance(self.points, pose)
+        if assoc is not None:
+            s = surface_samples(pose, cfg.model_samples_density).points_mm
+            diff = s - self.points[assoc.nearest]
+            out["model_to_data"] = torch.sqrt((diff * diff).sum(-1) + 1e-12)
+        if cfg.use_limits:
+            if self.limits is not None:
+                q = params.shoulder_q
+                u = self.limits.penalty_residual(q.reshape(-1, 4), check=False)
+                out["shoulder"] = math.sqrt(cfg.shoulder_weight) * u.reshape(B, 2)
+            (elo, ehi), (plo, phi) = self.ranges
+            out["elbow"] = math.sqrt(cfg.elbow_weight) * _range_residual(params.elbow_rad, elo, ehi)
+            out["pronation"] = math.sqrt(cfg.pronation_weight) * _range_residual(
+                params.pronation_rad, plo, phi
+            )
+        return out
+
+    def robust_coefficients(
+        self, res: dict[str, torch.Tensor], assoc: _Association | None
+    ) -> dict[str, torch.Tensor]:
+        """Per residual ``c`` with the term ``= Σ c ρ(r)`` (squares: ``ρ(r) = r²``, ``c = 1``)."""
+        cfg = self.cfg
+        c = {k: torch.ones_like(v) for k, v in res.items()}
+        c["data"] = torch.full_like(res["data"], cfg.data_weight / max(self.points.shape[0], 1))
+        if assoc is not None:
+            c["model_to_data"] = (
+                cfg.model_to_data_weight
+                * assoc.used
+                / assoc.used.sum(-1, keepdim=True).clamp_min(1)
+            )
+        return c
+
+    def terms(
+        self, res: dict[str, torch.Tensor], assoc: _Association | None
+    ) -> dict[str, torch.Tensor]:
+        """The weighted terms ``(B,)`` from residuals."""
+        cfg = self.cfg
+        c = self.robust_coefficients(res, assoc)
+        out = {}
+        for k, r in res.items():
+            if k in ("data", "model_to_data"):
+                rho = robust_kernel(r, cfg.robust, cfg.robust_scale_mm)
+            else:
+                rho = r * r
+            out[k] = (c[k] * rho).sum(-1)
+        return out
+
+    def evaluate(
+        self, x: torch.Tensor, ref: torch.Tensor, assoc: _Association | None = None
+    ) -> dict[str, torch.Tensor]:
+        """The terms at ``x``; the model → data pairs are those of ``x`` unless ``assoc`` is given."""
+        if assoc is None:
+            assoc = self.associate(x, ref)
+        return self.terms(self.residuals(x, ref, assoc), assoc)
+
+    def jacobian(
+        self, x: torch.Tensor, ref: torch.Tensor, assoc: _Association | None, method: str
+    ) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
+        """Residuals at ``x`` (per term ``(B, n)``) and the stacked Jacobian ``(B, 16, K)``."""
+        B = x.shape[0]
+        keys = TERM_NAMES
+        assoc_k = None if assoc is None else assoc.repeat(N_DOF + (method == "differences"))
+        ref_k = ref.repeat_interleave(N_DOF + (method == "differences"), 0)
+        eye = torch.eye(N_DOF, dtype=x.dtype, device=x.device)
+        if method == "differences":
+            h = _FD_STEP
+            xs = x[:, None, :] + torch.cat((torch.zeros_like(eye[:1]), h * eye))[None]
+            res = self.residuals(xs.reshape(-1, N_DOF), ref_k, assoc_k)
+            sizes = [res[k].shape[-1] for k in keys]
+            r = torch.cat([res[k] for k in keys], -1).reshape(B, N_DOF + 1, -1)
+            r0, J = r[:, 0], (r[:, 1:] - r[:, :1]) / h
+        else:
+            with fwAD.dual_level():
+                xs = x[:, None, :].expand(B, N_DOF, N_DOF).reshape(-1, N_DOF)
+                dual = fwAD.make_dual(xs.contiguous(), eye.repeat(B, 1))
+                res = self.residuals(dual, ref_k, assoc_k)
+                sizes = [res[k].shape[-1] for k in keys]
+                parts = [fwAD.unpack_dual(res[k]) for k in keys]
+                r = torch.cat([p.primal for p in parts], -1).reshape(B, N_DOF, -1)
+                tangents = [
+                    torch.zeros_like(p.primal) if p.tangent is None else p.tangent for p in parts
+                ]
+                J = torch.cat(tangents, -1).reshape(B, N_DOF, -1)
+            r0 = r[:, 0]
+        split = dict(zip(keys, torch.split(r0, sizes, dim=-1), strict=True))
+        return split, J
+
+    def normal_equations(
+        self, x: torch.Tensor, ref: torch.Tensor, method: str
+    ) -> tuple[torch.Tensor, torch.Tensor, _Association | None]:
+        """Gradient ``(B, 16)`` and Gauss–Newton Hessian ``(B, 16, 16)`` at ``x`` (robust terms
+        by reweighting: ``∇ = Σ 2 c ω r J``, ``H = Σ 2 c ω J Jᵀ`` with ``ω = ρ'(r) / 2r``)."""
+        cfg = self.cfg
+        assoc = self.associate(x, ref)
+        res, J = self.jacobian(x, ref, assoc, method)
+        c = self.robust_coefficients(res, assoc)
+        w = []
+        for k in TERM_NAMES:
+            if k in ("data", "model_to_data"):
+                w.append(c[k] * _irls_weight(res[k], cfg.robust, cfg.robust_scale_mm))
+            else:
+                w.append(c[k])
+        cw = 2.0 * torch.cat(w, -1)
+        r0 = torch.cat([res[k] for k in TERM_NAMES], -1)
+        grad = (J @ (cw * r0)[..., None])[..., 0]
+        H = (J * cw[:, None, :]) @ J.transpose(-1, -2)
+        return grad, H, assoc
+
+
+#: Forward-difference step (radians and mm alike), float64.
+_FD_STEP = 1e-6

@@ -1,0 +1,116 @@
+"""Upper-body tracking sessions of the service (``tracker: upper`` in ``POST /v1/sessions``).
+
+An :class:`armtrack.tracker.fitting.upper_track.UpperBodyTracker` per session, fitted to each
+frame's cloud (from stereo and background removal for image frames); its sizes are given or the
+anthropometric prior's mean (a live session has no frames ahead to calibrate on).
+"""
+
+from __future__ import annotations
+
+import secrets
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+import torch
+
+from armtrack.config import ConfigError, config_to_dict, load_config
+from armtrack.errors import InputError
+from armtrack.tracker.service.parse import ServiceError
+from armtrack.tracker.service.schemas import SessionCreate
+from armtrack.tracker.service.sessions import Session, build_session, rig_from_request
+from armtrack.tracker.stages import check_limits_model
+
+__all__ = ["build_any_session", "build_upper_session"]
+
+
+def build_upper_session(
+    req: SessionCreate, fields_set: set[str], models: Mapping[str, Any]
+) -> Session:
+    """An upper-body session: :func:`armtrack.tracker.service.sessions.build_session` with
+    ``tracker: upper`` (a right-shoulder model or none, :class:`UpperRunConfig` overrides, the
+    sizes given or the prior's mean, the calibration's rig).
+
+    Raises:
+        ServiceError: 404 for an unknown model, 422 for arm-only fields, a left model, a bad
+            override, bad sizes or a bad calibration.
+    """
+    from armtrack.tracker.fitting.upper_body import (
+        UpperBodySizes,
+        anthropometric_prior,
+        sizes_from_tensor,
+    )
+    from armtrack.tracker.fitting.upper_track import UpperBodyTracker
+    from armtrack.tracker.stages.upper_track import UpperRunConfig, load_upper_run_config
+
+    if req.body is not None or req.initial_pose is not None:
+        raise ServiceError(
+            422,
+            "body / initial_pose: for tracker=arm; tracker=upper takes 'sizes' and searches "
+            "its first frame",
+        )
+    name = req.limits if "limits" in fields_set else next(iter(models), None)
+    model = None
+    if name is not None:
+        if name not in models:
+            raise ServiceError(
+                404, f"limits: no model named {name!r}; loaded models are {sorted(models)}"
+            )
+        model = models[name]
+        try:
+            check_limits_model(model, f"limits: model {name!r}")
+        except InputError as err:
+            raise ServiceError(422, str(err)) from None
+        if getattr(model, "side", "right") != "right":
+            raise ServiceError(
+                422,
+                f"limits: model {name!r} is a {model.side} shoulder; tracker=upper takes the "
+                "right-shoulder model for both arms",
+            )
+    overrides = [str(s) for s in req.config]
+    if model is None and not any(
+        s.split("=", 1)[0].strip() == "track.fit.use_limits" for s in overrides
+    ):
+        overrides.append("track.fit.use_limits=false")
+    try:
+        base = load_upper_run_config()
+        cfg = load_config(UpperRunConfig, config_to_dict(base), overrides)
+    except ConfigError as err:
+        raise ServiceError(422, f"config: {err}") from None
+    if model is None and cfg.track.fit.use_limits:
+        raise ServiceError(
+            422,
+            "config: track.fit.use_limits=true needs a joint-limit model, but limits is null; "
+            "name a loaded model or set track.fit.use_limits=false",
+        )
+    try:
+        sizes = (
+            sizes_from_tensor(torch.as_tensor(anthropometric_prior().mean))
+            if req.sizes is None
+            else load_config(UpperBodySizes, req.sizes)
+        )
+    except (ConfigError, ValueError) as err:
+        raise ServiceError(422, f"sizes: {err}") from None
+    rig, cameras, viewpoints = rig_from_request(req, cfg.stereo)
+    tracker = UpperBodyTracker(sizes, cfg.track, model, viewpoints_mm=viewpoints)
+    return Session(
+        id=secrets.token_urlsafe(9),
+        tracker=tracker,
+        cfg=cfg,
+        rig=rig,
+        cameras=cameras,
+        T_world_thorax=np.eye(4),
+        limits_name=name,
+        kind="upper",
+    )
+
+
+def build_any_session(
+    req: SessionCreate, fields_set: set[str], models: Mapping[str, Any], base_cfg: Any
+) -> Session:
+    """The session a ``POST /v1/sessions`` body asks for: :func:`build_upper_session` for
+    ``tracker: upper``, else :func:`armtrack.tracker.service.sessions.build_session` over the
+    server's TrackConfig ``base_cfg``."""
+    if req.tracker == "upper":
+        return build_upper_session(req, fields_set, models)
+    return build_session(req, fields_set, models, base_cfg)
