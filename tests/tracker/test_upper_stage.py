@@ -196,3 +196,41 @@ def test_cli_track_upper(scene: Path, tmp_path: Path) -> None:
     assert json.loads((tmp_path / "o" / "poses.json").read_text())["use_limits"] is False
     bad = CliRunner().invoke(app, [*args[:3], "--no-limits", "--prior", "elbow"])
     assert bad.exit_code != 0 and "--prior" in bad.output
+
+
+def test_upper_experiment_plans_body_clouds_and_both_settings() -> None:
+    """``body: upper`` experiments: upper-body scene files render, clouds are body clouds (the
+    background removal in their identity), runs differ only in the priors' switch."""
+    from armtrack.tracker.experiments.experiment import load_experiment, plan_experiment
+
+    path = default_path("configs/experiments/upper_limits.yaml")
+    plan = plan_experiment(load_experiment(path), path)
+    kinds = [t.kind for t in plan.tasks]
+    assert kinds.count("render") == 8 and kinds.count("clouds") == 8 and len(plan.runs) == 16
+    clouds = [t for t in plan.tasks if t.kind == "clouds"]
+    assert all(t.spec["body"] == "upper" and "segment" in t.spec["stereo"] for t in clouds)
+    renders = [t for t in plan.tasks if t.kind == "render"]
+    assert all(t.spec["scene"]["kind"] == "upper_body" for t in renders)
+    uses = sorted(t.spec["track"]["track"]["fit"]["use_limits"] for t in plan.runs)
+    assert uses == [False] * 8 + [True] * 8
+    assert all(t.spec["body"] == "upper" for t in plan.runs)
+    with_model = [t for t in plan.runs if t.spec["limits_model"] is not None]
+    assert all(t.spec["track"]["track"]["fit"]["use_limits"] for t in with_model)
+
+
+def test_summary_values_flatten_upper_metrics() -> None:
+    """The summary's upper-body columns come from the metrics dict, ``None`` where absent."""
+    from armtrack.tracker.experiments.report_data import UPPER_METRIC_COLUMNS, summary_values
+
+    m = {
+        "half_turn": {"rate": 0.25},
+        "backwards_elbow": {"rate": None},
+        "mpjpe_mm": {"mean": 9.5},
+        "arms": {"right": {"twist_deg": {"median": 2.0}}, "left": {}},
+        "sizes": {"max_abs_percent": 4.0},
+    }
+    v = summary_values(m)
+    assert tuple(v) == UPPER_METRIC_COLUMNS
+    assert v["half_turn_rate"] == 0.25 and v["backwards_elbow_rate"] is None
+    assert v["mpjpe_mm_mean"] == 9.5 and v["right_twist_deg_median"] == 2.0
+    assert v["left_twist_deg_median"] is None and v["thorax_position_mm_median"] is None

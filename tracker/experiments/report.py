@@ -420,6 +420,49 @@ def _motion_tables(doc: _Doc, runs: Runs, settings: Sequence[str]) -> None:
         doc.table(["motion", *(f"`{s}`" for s in settings)], rows)
 
 
+#: The upper-body columns of :func:`_upper_tables`: key, header, scale, decimals, aggregate.
+_UPPER_COLUMNS = (
+    ("half_turn_rate", "half-turn (%)", 100.0, 1, "mean"),
+    ("backwards_elbow_rate", "backwards elbow (%)", 100.0, 1, "mean"),
+    ("mpjpe_mm_mean", "MPJPE (mm)", 1.0, 1, "mean"),
+    ("right_twist_deg_median", "right twist median (°)", 1.0, 1, "median"),
+    ("left_twist_deg_median", "left twist median (°)", 1.0, 1, "median"),
+    ("thorax_position_mm_median", "thorax (mm)", 1.0, 1, "median"),
+    ("thorax_orientation_deg_median", "thorax (°)", 1.0, 1, "median"),
+    ("sizes_max_abs_percent", "largest size error (%)", 1.0, 1, "median"),
+)
+
+
+def _upper_tables(doc: _Doc, runs: Runs, settings: Sequence[str]) -> None:
+    """The upper-body runs per setting and per motion × setting (the flat columns of
+    :data:`armtrack.tracker.experiments.report_data.UPPER_METRIC_COLUMNS`)."""
+    doc.h(2, "Upper body, per setting and motion")
+    doc.p(
+        "Over done runs: rates and MPJPE are means over the runs, the other errors medians of "
+        "the runs' values; half-turn: twist error > 90° on frames with true flexion ≥ 30°; "
+        "backwards elbow: fitted flexion < −10°; fit rate = fitted frames / fit seconds."
+    )
+    header = ["motion", "setting", "done", *(c[1] for c in _UPPER_COLUMNS), "fit rate (frames/s)"]
+    rows = []
+    for motion in ["(all)", *runs.motions()]:
+        for s in settings:
+            d = [
+                r
+                for r in runs.runs
+                if r.setting == s and r.status == "done" and motion in ("(all)", r.motion)
+            ]
+            if not d:
+                continue
+            row = [motion, f"`{s}`", str(len(d))]
+            for key, _, scale, dec, agg in _UPPER_COLUMNS:
+                vals = [r.metrics.get(key, math.nan) for r in d]
+                v = nanmean(vals) if agg == "mean" else nanmedian(vals)
+                row.append(_fmt(scale * v, dec))
+            row.append(_fmt(_fit_rate(d), 2))
+            rows.append(row)
+    doc.table(header, rows)
+
+
 def _describe(c: Comparison) -> str:
     parts: dict[str, list[str]] = {"helps": [], "hurts": [], "no clear change": []}
     for key, label, unit, _scale, dec in _PAIRED:
@@ -588,10 +631,18 @@ def build_report(
 
     doc = _Doc()
     _header(doc, runs, baseline, requested)
-    if runs.runs:
+    upper = any(
+        math.isfinite(r.metrics.get("mpjpe_mm_mean", math.nan))
+        for r in runs.runs
+        if r.status == "done"
+    )
+    if runs.runs and upper:
+        _upper_tables(doc, runs, settings)
+    elif runs.runs:
         _setting_table(doc, runs, settings)
         _motion_tables(doc, runs, settings)
         _helps_section(doc, compare_settings(runs, baseline, tol), baseline, tol)
+    if runs.runs:
         if any(r.timing for r in runs.runs if r.status == "done"):
             _speed_section(doc, runs, settings)
         if figures:
