@@ -552,7 +552,9 @@ def _problems_section(doc: _Doc, runs: Runs) -> None:
     if pending:
         doc.h(2, "Pending runs")
         doc.p(", ".join(f"`{p}`" for p in pending))
-    no_pf = [r for r in runs.runs if r.status == "done" and r.per_frame is None]
+    no_pf = [
+        r for r in runs.runs if r.status == "done" and r.per_frame is None and r.per_frame_problem
+    ]
     if no_pf:
         doc.h(2, "Runs without per-frame data")
         doc.p("Counted in the tables from summary.csv, left out of the per-frame figures.")

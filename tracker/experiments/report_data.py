@@ -319,6 +319,8 @@ def _read_per_frame(path: Path) -> tuple[dict[str, np.ndarray] | None, str]:
         return None, "metrics.json is missing"
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
+        if "per_frame" not in data and "mpjpe_mm" in data:
+            return None, ""  # an upper-body run: reported by its summary columns only
         pf = data["per_frame"]
         arrays = {k: np.asarray(pf[k], dtype=np.float64).reshape(-1) for k in PER_FRAME_KEYS}
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
