@@ -141,9 +141,12 @@ def demo(
     columns = []
     for key in runs:
         cells = upper_summary_cells(upper["metrics"][key])
-        timing = upper["run"][key].timings_s
-        cells["fit frames/s"] = f"{timing['fit_fps']:.2f}"
-        cells["end-to-end frame-sets/s"] = f"{timing['end_to_end_fps']:.2f}"
+        run = upper["run"][key]
+        shared = upper["run"].get("clouds_timings_s", {})
+        n = max(len(run.poses), 1)
+        e2e = n / max(run.timings_s["track_s"] + sum(shared.values()), 1e-9)
+        cells["fit frames/s"] = f"{run.timings_s['fit_fps']:.2f}"
+        cells["end-to-end frame-sets/s"] = f"{e2e:.2f}"
         columns.append(cells)
     for name in columns[0] if columns else ():
         ut.add_row(name, *(c[name] for c in columns))

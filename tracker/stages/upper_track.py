@@ -442,7 +442,9 @@ def compare_upper_with_without_limits(
     ``OUT/metrics.json`` (both runs' metrics, with truth) and ``OUT/comparison.png``.
 
     Returns:
-        ``{"with_limits": UpperTrackRun, "without_limits": UpperTrackRun, "metrics", "figures"}``.
+        ``{"with_limits": UpperTrackRun, "without_limits": UpperTrackRun, "metrics", "figures",
+        "clouds_timings_s"}`` (the shared clouds' ``stereo_s`` and ``segment_s``: the runs'
+        own timings hold none, since they read the clouds).
     """
     from armtrack.config import config_to_dict, load_config
     from armtrack.fileio import write_json
@@ -462,7 +464,7 @@ def compare_upper_with_without_limits(
         cdir = out / "clouds"
         cdir.mkdir(parents=True, exist_ok=True)
         old = final / "clouds" if (final / "clouds").is_dir() else None
-        body_clouds(sd, rig, todo, on, cache_dir=old, write_dir=cdir)
+        _, cloud_secs = body_clouds(sd, rig, todo, on, cache_dir=old, write_dir=cdir)
         runs = {}
         for key, c in (("with_limits", on), ("without_limits", off)):
             c = dataclasses.replace(c, figures=False)
@@ -502,4 +504,5 @@ def compare_upper_with_without_limits(
         ),
         "metrics": metrics,
         "figures": figures,
+        "clouds_timings_s": cloud_secs,
     }
