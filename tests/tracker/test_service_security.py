@@ -297,6 +297,12 @@ def test_access_log_is_one_json_line_per_request_without_secrets(
             c.post("/v1/limits/check", json={"quaternions": [[1, 0, 0, 0]]})
         with _client(secured, "not-a-valid-token-at-all") as c:
             c.get("/v1/sessions/abc")
+        # the server thread logs a request after its answer is sent: wait for the fifth line
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline:
+            if sum(r.name == ACCESS_LOGGER for r in caplog.records) >= 5:
+                break
+            time.sleep(0.01)
     records = [r for r in caplog.records if r.name == ACCESS_LOGGER]
     lines = [json.loads(r.getMessage()) for r in records]
     assert [(x["method"], x["path"], x["status"]) for x in lines] == [
