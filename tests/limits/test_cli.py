@@ -309,6 +309,15 @@ def test_demo_quick_writes_everything(tmp_path: Path) -> None:
     assert rows[0]["model"] == "model" and len(rows) == 4
     assert "| model" in (out / "limits_eval.md").read_text()
     assert "iou" in r.stdout
+    # the upper body, rendered and tracked from its images with and without the model
+    up = out / "upper_track"
+    for run_dir in ("with_limits", "without_limits"):
+        doc = json.loads((up / run_dir / "poses.json").read_text())
+        assert [f["frame"] for f in doc["frames"]] == [0, 1, 2], run_dir
+    assert set(json.loads((up / "metrics.json").read_text())) == {"with_limits", "without_limits"}
+    assert (up / "comparison.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert (out / "scenes" / "upper_inverted_arm" / "calibration.yaml").is_file()
+    assert "upper body from images alone" in r.stdout and "half-turn" in r.stdout
 
 
 # ------------------------------------------------------------------------- issue 16 regressions

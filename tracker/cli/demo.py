@@ -32,7 +32,7 @@ images alone, sizes calibrated, with and without the model::
                           images), metrics.json (both runs)
 
 ``--quick`` uses a small subject and a short fit, and tracks 8 frames of the bundled scene only
-and renders and tracks 4 upper-body frames (seconds, for tests); its numbers say little.
+and renders and tracks 3 upper-body frames (seconds, for tests); its numbers say little.
 """
 
 from __future__ import annotations

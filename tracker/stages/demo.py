@@ -188,7 +188,7 @@ def run_upper_demo(
     that folder already holds this scene's frames) and track it from its images with and without the model
     (:func:`armtrack.tracker.stages.upper_track.compare_upper_with_without_limits`, the bundled
     ``configs/track/upper.yaml``) into ``DIR/upper_track/``. ``quick`` renders and tracks the
-    first 4 frames with a 3-frame calibration.
+    first 3 frames with a short 2-frame calibration and a smaller search.
 
     Returns:
         ``{"metrics": {"with_limits", "without_limits"}, "run": comparison dict, "seconds"}``.
@@ -205,7 +205,7 @@ def run_upper_demo(
     st = status or _no_status
     out = Path(out_dir)
     model = load_limits_model(model_path)
-    frames = range(4) if quick else None
+    frames = range(3) if quick else None
     seconds: dict[str, float] = {}
     t0 = time.perf_counter()
     scene_out = out / "scenes" / "upper_inverted_arm"
@@ -217,7 +217,16 @@ def run_upper_demo(
         with st("rendering the upper-body inverted arm…"):
             render_scene_file(scene, scene_out, frames=wanted, depth=False, overwrite=True)
     seconds["render"] = time.perf_counter() - t0
-    overrides = ["calibration.frames=3", "calibration.stride=1"] if quick else []
+    overrides = (
+        [
+            "calibration.frames=2",
+            "calibration.stride=1",
+            "calibration.lbfgs_iter=20",
+            "track.search_keep=2",
+        ]
+        if quick
+        else []
+    )
     cfg = load_upper_run_config(None, overrides)
     if not quick:
         cfg = dataclasses.replace(cfg, figure_frames=UPPER_FIGURE_FRAMES)
