@@ -25,23 +25,11 @@ from armtrack.limits.realdata import evaluate_sessions
 ROOT = Path(__file__).resolve().parents[1]
 REALDATA = ROOT.parent / "shared" / "realdata"
 
-#: The Aberdeen file's ISB markers in lower case with its own epicondyle and centre names; the
-#: built-in ``isb`` set asks for GH, LE, ME, which it does not have.
-ABERDEEN_MARKERS = {
-    "shoulder": "gu",
-    "elbow": ["EpL", "EpM"],
-    "wrist": ["rs", "us"],
-    "IJ": "ij",
-    "PX": "px",
-    "C7": "c7",
-    "T8": "t8",
-}
-
 #: name → (file under realdata, marker set, units)
 CASES = {
     "cmu": ("cmu_c3d/cmu_02_05.c3d", "cmu", None),
     "pyomeca": ("pyomeca/markers_analogs.c3d", "pyomeca", None),
-    "aberdeen": ("aberdeen_nl001/ABD_NL001_FP03.trc", ABERDEEN_MARKERS, "m"),
+    "aberdeen": ("aberdeen_nl001/ABD_NL001_FP03.trc", "aberdeen", "m"),
 }
 
 QUICK = ["guided.steps=60", "guided.refine_rounds=0"]

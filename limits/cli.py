@@ -108,7 +108,7 @@ MarkersetOpt = Annotated[
     str | None,
     typer.Option(
         "--markerset",
-        help="Marker set: a built-in (isb, cmu, pose2sim, pyomeca) or a YAML file mapping "
+        help="Marker set: a built-in (isb, cmu, cmu_bvh, pose2sim, pyomeca, aberdeen) or a YAML file mapping "
         "shoulder/elbow/wrist (and IJ, PX, C7, T8) to the file's labels.",
     ),
 ]

@@ -53,7 +53,7 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 #: Names of the marker sets shipped in ``configs/markersets``.
-BUILTIN_MARKERSETS = ("isb", "cmu", "cmu_bvh", "pose2sim", "pyomeca")
+BUILTIN_MARKERSETS = ("isb", "cmu", "cmu_bvh", "pose2sim", "pyomeca", "aberdeen")
 
 #: Our marker names for the hip: pelvis landmarks (ISB, Wu et al. 2002), hip joint centres, a
 #: pelvis point for skeletons, and the knee and ankle of the side read.

@@ -248,6 +248,10 @@ REAL = {
     "pyomeca_trc": ("pyomeca/markers.trc", ["--markerset", "pyomeca"]),
     "pyomeca_c3d": ("pyomeca/markers_analogs.c3d", ["--markerset", "pyomeca"]),
     "cmu_bvh": ("cmu_bvh/131_01.bvh", ["--units", "cmu", "--joint", "RightShoulder"]),
+    "aberdeen_trc": (
+        "aberdeen_nl001/ABD_NL001_FP03.trc",
+        ["--markerset", "aberdeen", "--units", "m"],
+    ),
 }
 
 

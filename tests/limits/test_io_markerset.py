@@ -118,6 +118,8 @@ def test_builtin_contents() -> None:
     assert cmu["wrist"] == ["LWRA", "LWRB"] and cmu["T8"] == ["T10"] and cmu["IJ"] == ["CLAV"]
     assert load_markerset("pose2sim", side="left").entries["shoulder"] == ["LShoulder"]
     assert load_markerset("pyomeca").entries["wrist"] == ["STYLr", "STYLu"]
+    aberdeen = load_markerset("aberdeen").entries
+    assert aberdeen["shoulder"] == ["gu"] and aberdeen["elbow"] == ["EpL", "EpM"]
 
 
 @pytest.mark.parametrize(

@@ -331,7 +331,6 @@ def test_config_unknown_key_and_shipped_configs() -> None:
     with pytest.raises(ConfigError, match="unknown key"):
         load_config(FitConfig, {"prior": "both", "wieght": 1})
     from armtrack.tracker.fitting.sequence import TrackConfig
-
     from armtrack.tracker.stages.upper_track import UpperRunConfig
 
     for path in sorted((REPO / "configs" / "track").glob("*.yaml")):
