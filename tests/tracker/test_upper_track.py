@@ -554,7 +554,7 @@ def test_calibration_moves_arm_lengths_toward_the_truth(calibration: Calibration
 
 def test_calibration_arm_lengths_within_six_percent(calibration: CalibrationResult) -> None:
     """Both arm lengths within 6 % of the truth after two rounds of the joint (sizes and poses)
-    optimisation; an alternation of size and pose steps stalled near 310 mm here."""
+    optimisation (alternating size and pose steps converges too slowly to pass this)."""
     assert calibration.sizes.upper_arm_length_mm == pytest.approx(280.0, rel=0.06)
     assert calibration.sizes.forearm_length_mm == pytest.approx(235.0, rel=0.06)
 

@@ -122,15 +122,18 @@ def _run_body_clouds(spec: Mapping[str, Any], out: Path, runs: Path) -> dict[str
     }
 
 
-def _run_upper_track(spec: Mapping[str, Any], out: Path, runs: Path) -> dict[str, Any]:
+def _run_track(spec: Mapping[str, Any], out: Path, runs: Path) -> dict[str, Any]:
+    """One (scene, setting) run: the single arm's :func:`track_scene`, or the upper body's
+    :func:`track_upper_scene` for ``body: upper`` (its info adds the calibration's seconds)."""
     from armtrack.config import load_config
-    from armtrack.tracker.stages import load_limits_model
+    from armtrack.tracker.stages import load_limits_model, track_config, track_scene
     from armtrack.tracker.stages.upper_track import UpperRunConfig, track_upper_scene
 
-    cfg = load_config(UpperRunConfig, spec["track"])
+    upper = spec.get("body") == "upper"
+    cfg = load_config(UpperRunConfig, spec["track"]) if upper else track_config(spec["track"])
     model_path = spec.get("limits_model")
     model = None if model_path is None else load_limits_model(_in_runs(model_path, runs))
-    run = track_upper_scene(
+    run = (track_upper_scene if upper else track_scene)(
         _in_runs(spec["scene_dir"], runs),
         out,
         cfg,
@@ -139,35 +142,14 @@ def _run_upper_track(spec: Mapping[str, Any], out: Path, runs: Path) -> dict[str
         clouds_dir=_in_runs(spec["clouds_dir"], runs),
         limits_path=model_path,
     )
-    fit_s = sum(p.fit_time_s for p in run.poses)
-    return {
-        "fit_s": fit_s,
+    info = {
+        "fit_s": sum(p.fit_time_s for p in run.poses),
         "fit_frames": len(run.poses),
-        "calibration_s": run.timings_s.get("calibration_s"),
         "has_truth": run.metrics is not None,
     }
-
-
-def _run_track(spec: Mapping[str, Any], out: Path, runs: Path) -> dict[str, Any]:
-    from armtrack.tracker.stages import load_limits_model, track_config, track_scene
-
-    if spec.get("body") == "upper":
-        return _run_upper_track(spec, out, runs)
-
-    cfg = track_config(spec["track"])
-    model_path = spec.get("limits_model")
-    model = None if model_path is None else load_limits_model(_in_runs(model_path, runs))
-    run = track_scene(
-        _in_runs(spec["scene_dir"], runs),
-        out,
-        cfg,
-        model,
-        frames=spec["frames"],
-        clouds_dir=_in_runs(spec["clouds_dir"], runs),
-        limits_path=model_path,
-    )
-    fit_s = sum(p.fit_time_s for p in run.poses)
-    return {"fit_s": fit_s, "fit_frames": len(run.poses), "has_truth": run.metrics is not None}
+    if upper:
+        info["calibration_s"] = run.timings_s.get("calibration_s")
+    return info
 
 
 #: What each task kind runs: ``runner(spec, out folder, RUNS folder) -> info``.

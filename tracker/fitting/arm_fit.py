@@ -16,6 +16,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import torch
 
@@ -46,6 +47,7 @@ __all__ = [
     "ShoulderPrior",
     "fit_arm",
     "robust_kernel",
+    "search_grid",
     "search_initial_pose",
     "select_arm_points",
     "surface_distance",
@@ -316,16 +318,11 @@ def fit_arm(
     )
 
 
-def search_initial_pose(objective: ArmObjective) -> FitResult:
-    """First-frame initialisation without a warm start (see :class:`FitConfig`'s ``search_*``).
-
-    Every combination of the grid's elevations, planes, twists and flexions is scored by the
-    objective (data and priors, as configured); the ``search_keep`` best are refined together by
-    :func:`fit_arm`, and the result holds the refined hypotheses sorted by objective (element 0 is
-    the winner). Without priors a pose and its half-turned twin score the same; the tie goes to
-    whichever the grid lists first.
-    """
-    cfg = objective.cfg
+def search_grid(cfg: Any) -> tuple[torch.Tensor, torch.Tensor]:
+    """The search grid of a config with ``search_elevations_deg``, ``search_planes_deg``,
+    ``search_twists_deg`` and ``search_flexions_deg``: every combination as shoulder quaternions
+    ``(G, 4)`` (:func:`armtrack.limits.rotations.compose_swing_twist`) and flexions ``(G,)`` in
+    radians, float64, elevations varying slowest."""
     el, pl, tw, fl = (
         torch.tensor(v, dtype=torch.float64)
         for v in (
@@ -337,7 +334,20 @@ def search_initial_pose(objective: ArmObjective) -> FitResult:
     )
     E, P, W, F = torch.meshgrid(el, pl, tw, fl, indexing="ij")
     q = compose_swing_twist(E.reshape(-1), P.reshape(-1), W.reshape(-1))
-    b = torch.deg2rad(F.reshape(-1))
+    return q, torch.deg2rad(F.reshape(-1))
+
+
+def search_initial_pose(objective: ArmObjective) -> FitResult:
+    """First-frame initialisation without a warm start (see :class:`FitConfig`'s ``search_*``).
+
+    Every combination of the grid's elevations, planes, twists and flexions is scored by the
+    objective (data and priors, as configured); the ``search_keep`` best are refined together by
+    :func:`fit_arm`, and the result holds the refined hypotheses sorted by objective (element 0 is
+    the winner). Without priors a pose and its half-turned twin score the same; the tie goes to
+    whichever the grid lists first.
+    """
+    cfg = objective.cfg
+    q, b = search_grid(cfg)
     with torch.no_grad():
         scores = torch.cat(
             [objective(q[i : i + 64], b[i : i + 64]).total for i in range(0, q.shape[0], 64)]

@@ -28,7 +28,6 @@ Example:
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -50,7 +49,6 @@ from armtrack.tracker.fitting.upper_body import (
 )
 from armtrack.tracker.fitting.upper_fit import evaluate_upper_body, fit_upper_body
 from armtrack.tracker.fitting.upper_kinematics import (
-    UpperBodyParams,
     pack_params,
     unpack_params,
 )
@@ -162,7 +160,7 @@ def calibrate_sizes(
         # L-BFGS on scaled unknowns: sizes in prior standard deviations, thorax translations
         # in centimetres (their gradients are then of one order with the angles')
         us = {
-            i: (pack_params(_batch(params[i]), refs[i]) / _X_SCALE).detach().requires_grad_(True)
+            i: (pack_params(params[i][None], refs[i]) / _X_SCALE).detach().requires_grad_(True)
             for i in keep
         }
         z = ((sizes - mean) / sd).requires_grad_(True)
@@ -217,7 +215,7 @@ def calibrate_sizes(
             params[i] = unpack_params(xs[i], refs[i])[0]
     for i in keep:  # the poses converged at the final sizes
         res = fit_upper_body(
-            pts[i], _batch(params[i]), sizes, fit_limits, fit_cfg, viewpoints_mm=view
+            pts[i], params[i][None], sizes, fit_limits, fit_cfg, viewpoints_mm=view
         )
         params[i] = res.params[0]
     final = UpperBodyTracker(sizes, track_cfg, limits, viewpoints_mm=viewpoints_mm)
@@ -241,8 +239,3 @@ def calibrate_sizes(
 
 #: Scale of the packed pose vector's entries in the joint optimisation (translations in cm).
 _X_SCALE = torch.tensor([1.0] * 3 + [10.0] * 3 + [1.0] * 10, dtype=torch.float64)
-
-
-def _batch(p: UpperBodyParams) -> UpperBodyParams:
-    """Parameters of batch ``()`` as batch ``(1,)``."""
-    return UpperBodyParams(*(getattr(p, f.name)[None] for f in dataclasses.fields(UpperBodyParams)))

@@ -47,10 +47,11 @@ from pydantic.dataclasses import dataclass as pydantic_dataclass
 from armtrack.config import STRICT
 from armtrack.limits.rotations import (
     axis_angle_to_quaternion,
-    compose_swing_twist,
     matrix_to_quaternion,
     quaternion_multiply,
+    quaternion_to_axis_angle,
 )
+from armtrack.tracker.fitting.arm_fit import search_grid
 from armtrack.tracker.fitting.upper_body import UpperBodySizes, as_size_tensor, size_index
 from armtrack.tracker.fitting.upper_fit import (
     UpperFitConfig,
@@ -251,16 +252,6 @@ def thorax_from_cloud(
     return R, ij
 
 
-def _rotvec(R: np.ndarray) -> torch.Tensor:
-    q = matrix_to_quaternion(torch.as_tensor(R, dtype=torch.float64))
-    w = q[..., 0].clamp(-1.0, 1.0)
-    angle = 2.0 * torch.atan2(torch.linalg.vector_norm(q[..., 1:], dim=-1), w)
-    n = torch.linalg.vector_norm(q[..., 1:], dim=-1, keepdim=True)
-    return torch.where(
-        n > 1e-12, q[..., 1:] / n.clamp_min(1e-12) * angle[..., None], 0 * q[..., 1:]
-    )
-
-
 def _stack(params: list[UpperBodyParams]) -> UpperBodyParams:
     return UpperBodyParams(
         *(
@@ -268,22 +259,6 @@ def _stack(params: list[UpperBodyParams]) -> UpperBodyParams:
             for f in dataclasses.fields(UpperBodyParams)
         )
     )
-
-
-def _grid(cfg: UpperTrackConfig) -> tuple[torch.Tensor, torch.Tensor]:
-    """Shoulder quaternions ``(G, 4)`` and flexions ``(G,)`` rad of the search grid."""
-    el, pl, tw, fl = (
-        torch.tensor(v, dtype=torch.float64)
-        for v in (
-            cfg.search_elevations_deg,
-            cfg.search_planes_deg,
-            cfg.search_twists_deg,
-            cfg.search_flexions_deg,
-        )
-    )
-    E, P, W, F = torch.meshgrid(el, pl, tw, fl, indexing="ij")
-    q = compose_swing_twist(E.reshape(-1), P.reshape(-1), W.reshape(-1))
-    return q, torch.deg2rad(F.reshape(-1))
 
 
 def _total(terms: dict[str, torch.Tensor]) -> torch.Tensor:
@@ -313,7 +288,7 @@ def search_upper_body(
         R, ij = thorax_from_cloud(pts_np, sizes, cams, flip=flip)
         starts.append(
             UpperBodyParams(
-                _rotvec(R),
+                quaternion_to_axis_angle(matrix_to_quaternion(torch.as_tensor(R))),
                 torch.as_tensor(ij),
                 neutral.shoulder_q,
                 neutral.elbow_rad,
@@ -323,7 +298,7 @@ def search_upper_body(
     kw = {"viewpoints_mm": viewpoints_mm}
     thorax = fit_upper_body(points_mm, _stack(starts), sizes, limits, fcfg, free=_THORAX_FREE, **kw)
     base = thorax.params[thorax.best]
-    q_grid, b_grid = _grid(cfg)
+    q_grid, b_grid = search_grid(cfg)
     G = q_grid.shape[0]
     best: list[tuple[torch.Tensor, torch.Tensor]] = []
     with torch.no_grad():

@@ -46,6 +46,7 @@ __all__ = [
     "build_session",
     "read_calibration_text",
     "rig_from_request",
+    "session_model",
 ]
 
 log = logging.getLogger(__name__)
@@ -303,21 +304,7 @@ def build_session(
     if req.sizes is not None:
         raise ServiceError(422, "sizes: for tracker=upper; tracker=arm takes 'body'")
     T = as_transform(req.T_world_thorax, "T_world_thorax")
-    if "limits" in fields_set:
-        name = req.limits
-    else:
-        name = next(iter(models), None)
-    model = None
-    if name is not None:
-        if name not in models:
-            raise ServiceError(
-                404, f"limits: no model named {name!r}; loaded models are {sorted(models)}"
-            )
-        model = models[name]
-        try:
-            check_limits_model(model, f"limits: model {name!r}")
-        except InputError as err:
-            raise ServiceError(422, str(err)) from None
+    name, model = session_model(req, fields_set, models)
     overrides = [str(s) for s in req.config]
     if model is None and not any(s.split("=", 1)[0].strip() == "fit.prior" for s in overrides):
         overrides.append("fit.prior=none")
@@ -362,6 +349,29 @@ def build_session(
         T_world_thorax=T,
         limits_name=name,
     )
+
+
+def session_model(
+    req: SessionCreate, fields_set: set[str], models: Mapping[str, Any]
+) -> tuple[str | None, Any | None]:
+    """The model a session body names (``limits`` left out: the default, the first loaded;
+    ``null``: none), checked for the tracker.
+
+    Raises:
+        ServiceError: 404 for an unknown name, 422 for a model of another joint, side or frame.
+    """
+    name = req.limits if "limits" in fields_set else next(iter(models), None)
+    if name is None:
+        return None, None
+    if name not in models:
+        raise ServiceError(
+            404, f"limits: no model named {name!r}; loaded models are {sorted(models)}"
+        )
+    try:
+        check_limits_model(models[name], f"limits: model {name!r}")
+    except InputError as err:
+        raise ServiceError(422, str(err)) from None
+    return name, models[name]
 
 
 def rig_from_request(req: SessionCreate, stereo: Any) -> tuple[Rig | None, tuple[str, ...], Any]:

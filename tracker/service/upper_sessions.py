@@ -15,11 +15,14 @@ import numpy as np
 import torch
 
 from armtrack.config import ConfigError, config_to_dict, load_config
-from armtrack.errors import InputError
 from armtrack.tracker.service.parse import ServiceError
 from armtrack.tracker.service.schemas import SessionCreate
-from armtrack.tracker.service.sessions import Session, build_session, rig_from_request
-from armtrack.tracker.stages import check_limits_model
+from armtrack.tracker.service.sessions import (
+    Session,
+    build_session,
+    rig_from_request,
+    session_model,
+)
 
 __all__ = ["build_any_session", "build_upper_session"]
 
@@ -32,8 +35,8 @@ def build_upper_session(
     sizes given or the prior's mean, the calibration's rig).
 
     Raises:
-        ServiceError: 404 for an unknown model, 422 for arm-only fields, a left model, a bad
-            override, bad sizes or a bad calibration.
+        ServiceError: 404 for an unknown model, 422 for arm-only fields, a model of another
+            joint, side or frame, a bad override, bad sizes or a bad calibration.
     """
     from armtrack.tracker.fitting.upper_body import (
         UpperBodySizes,
@@ -49,24 +52,7 @@ def build_upper_session(
             "body / initial_pose: for tracker=arm; tracker=upper takes 'sizes' and searches "
             "its first frame",
         )
-    name = req.limits if "limits" in fields_set else next(iter(models), None)
-    model = None
-    if name is not None:
-        if name not in models:
-            raise ServiceError(
-                404, f"limits: no model named {name!r}; loaded models are {sorted(models)}"
-            )
-        model = models[name]
-        try:
-            check_limits_model(model, f"limits: model {name!r}")
-        except InputError as err:
-            raise ServiceError(422, str(err)) from None
-        if getattr(model, "side", "right") != "right":
-            raise ServiceError(
-                422,
-                f"limits: model {name!r} is a {model.side} shoulder; tracker=upper takes the "
-                "right-shoulder model for both arms",
-            )
+    name, model = session_model(req, fields_set, models)
     overrides = [str(s) for s in req.config]
     if model is None and not any(
         s.split("=", 1)[0].strip() == "track.fit.use_limits" for s in overrides

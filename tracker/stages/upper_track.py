@@ -237,13 +237,11 @@ def truth_track(sd: Any, frames: Sequence[int]) -> tuple[Any, dict[str, float] |
 def _estimate_track(poses: Sequence[Any]) -> Any:
     import torch
 
-    from armtrack.limits.rotations import quaternion_to_matrix
+    from armtrack.limits.rotations import axis_angle_to_quaternion, quaternion_to_matrix
     from armtrack.tracker.fitting.upper_metrics import UpperBodyTrack
 
     rv = torch.tensor([p.thorax_rotvec_rad for p in poses], dtype=torch.float64).reshape(-1, 3)
-    angle = torch.linalg.vector_norm(rv, dim=-1, keepdim=True)
-    axis = rv / angle.clamp_min(1e-12)
-    q = torch.cat((torch.cos(angle / 2), axis * torch.sin(angle / 2)), -1)
+    q = axis_angle_to_quaternion(rv)
     T = np.tile(np.eye(4), (len(poses), 1, 1))
     T[:, :3, :3] = quaternion_to_matrix(q).numpy()
     T[:, :3, 3] = np.array([p.thorax_translation_mm for p in poses], dtype=np.float64).reshape(
@@ -311,13 +309,9 @@ def track_upper_scene(
             "MODEL.json (armtrack limits fit) or --no-limits"
         )
     if limits is not None:
+        # a right-shoulder model in the ISB thorax frame; it serves both arms (the left arm is
+        # mirrored into the right-arm convention)
         check_limits_model(limits, limits_path or "the limits model")
-        if getattr(limits, "side", "right") != "right":
-            raise InputError(
-                f"{limits_path or 'the limits model'}: a {limits.side!r} shoulder model; the "
-                "upper-body tracker takes the right-shoulder model for both arms (the left arm "
-                "is mirrored into the right-arm convention): fit with --side right"
-            )
     sd = SceneDir(scene_dir)
     rig, available, cams = scene_rig(sd)
     todo = select_frames(frames, available)
