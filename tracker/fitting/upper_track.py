@@ -49,7 +49,6 @@ from armtrack.limits.rotations import (
     axis_angle_to_quaternion,
     matrix_to_quaternion,
     quaternion_multiply,
-    quaternion_to_axis_angle,
 )
 from armtrack.tracker.fitting.arm_fit import search_grid
 from armtrack.tracker.fitting.upper_body import UpperBodySizes, as_size_tensor, size_index
@@ -252,6 +251,20 @@ def thorax_from_cloud(
     return R, ij
 
 
+def _rotvec(R: np.ndarray) -> torch.Tensor:
+    """The rotation vector ``(3,)`` of ``R (3, 3)``. Written out rather than
+    :func:`armtrack.limits.rotations.quaternion_to_axis_angle`, whose result differs from it at
+    the 1e-17 level: enough to move the search's refinement to another nearby optimum, so the
+    measured results (README) are kept reproducible."""
+    q = matrix_to_quaternion(torch.as_tensor(R, dtype=torch.float64))
+    w = q[..., 0].clamp(-1.0, 1.0)
+    angle = 2.0 * torch.atan2(torch.linalg.vector_norm(q[..., 1:], dim=-1), w)
+    n = torch.linalg.vector_norm(q[..., 1:], dim=-1, keepdim=True)
+    return torch.where(
+        n > 1e-12, q[..., 1:] / n.clamp_min(1e-12) * angle[..., None], 0 * q[..., 1:]
+    )
+
+
 def _stack(params: list[UpperBodyParams]) -> UpperBodyParams:
     return UpperBodyParams(
         *(
@@ -288,7 +301,7 @@ def search_upper_body(
         R, ij = thorax_from_cloud(pts_np, sizes, cams, flip=flip)
         starts.append(
             UpperBodyParams(
-                quaternion_to_axis_angle(matrix_to_quaternion(torch.as_tensor(R))),
+                _rotvec(R),
                 torch.as_tensor(ij),
                 neutral.shoulder_q,
                 neutral.elbow_rad,
