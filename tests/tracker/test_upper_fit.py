@@ -151,7 +151,7 @@ def test_use_limits_false_zeroes_exactly_the_priors(model: JointLimitModel) -> N
     assert set(off.terms) == set(TERM_NAMES)
 
 
-@pytest.mark.parametrize("method", ["differences", "forward_ad"])
+@pytest.mark.parametrize("method", ["rigid", "differences", "forward_ad"])
 def test_gradient_matches_finite_differences(model: JointLimitModel, method: str) -> None:
     p = true_params()
     pts = cloud(p, n=400)
@@ -170,7 +170,8 @@ def test_gradient_matches_finite_differences(model: JointLimitModel, method: str
     obj = _Objective(pts, as_size_tensor(SIZES), model, cfg, None)
     ref = start.shoulder_q
     x = pack_params(start, ref)
-    g, _, assoc = obj.normal_equations(x, ref, method)
+    g, _, assoc, cur = obj.normal_equations(x, ref, method)
+    assert torch.allclose(cur, sum(obj.evaluate(x, ref, assoc).values()))
     terms = obj.evaluate(x, ref, assoc)
     assert all(float(terms[k][0]) > 0 for k in TERM_NAMES)
 

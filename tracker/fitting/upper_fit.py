@@ -286,9 +286,7 @@ def fit_upper_body(
             raise ValueError(f"free: expected shape ({N_DOF},) bools, got {tuple(free_t.shape)}")
         if not bool(free_t.all()):
             keep = free_t
-    method = cfg.jacobian
-    if method == "auto":
-        method = "differences" if dtype == torch.float64 else "forward_ad"
+    method = "rigid" if cfg.jacobian == "auto" else cfg.jacobian
 
     B = x0.shape[0]
     rv, tr = p0.thorax_rotvec.clone(), p0.thorax_translation_mm.clone()
@@ -323,11 +321,10 @@ def fit_upper_body(
             idx = torch.nonzero(active).flatten()
             xi, qi = packed()[idx], q[idx]
             iters[idx] += 1
-            g, H, assoc = obj.normal_equations(xi, qi, method)
             # trial steps are judged with this iteration's model → data pairs and visible
-            # samples held: re-pairing at each trial makes the objective jump (samples crossing
-            # the visibility threshold) by more than a small step gains
-            c_ref = sum(obj.terms(obj.residuals(xi, qi, assoc), assoc).values())
+            # samples held (c_ref too): re-pairing at each trial makes the objective jump
+            # (samples crossing the visibility threshold) by more than a small step gains
+            g, H, assoc, c_ref = obj.normal_equations(xi, qi, method)
             if keep is not None:  # fixed parameters: zero gradient, identity rows and columns
                 g = g * keep
                 H = H * (keep[:, None] & keep[None, :]) + torch.diag((~keep).to(dtype))

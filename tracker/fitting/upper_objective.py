@@ -14,17 +14,25 @@ import torch
 import torch.autograd.forward_ad as fwAD
 from pydantic import Field
 from pydantic.dataclasses import dataclass as pydantic_dataclass
+from scipy.spatial import cKDTree
 
 from armtrack.config import STRICT
 from armtrack.limits.model import JointLimitModel
 from armtrack.tracker.fitting.surface import robust_kernel
+from armtrack.tracker.fitting.upper_distance_kernel import nearest_part_distances
 from armtrack.tracker.fitting.upper_kinematics import (
     N_DOF,
+    UpperBodyParams,
     UpperBodyPose,
     forward_upper_body,
     unpack_params,
 )
-from armtrack.tracker.fitting.upper_surface import surface_distance, surface_samples
+from armtrack.tracker.fitting.upper_surface import (
+    PART_FRAME,
+    part_frames,
+    surface_distance,
+    surface_samples,
+)
 
 __all__ = ["TERM_NAMES", "UpperFitConfig"]
 
@@ -85,12 +93,14 @@ class UpperFitConfig:
     """Converged when every angle of the step is below this (radians)..."""
     tolerance_step_mm: float = Field(1e-3, gt=0.0)
     """...and every translation of the step below this (mm)."""
-    jacobian: Literal["auto", "differences", "forward_ad"] = "auto"
-    """How the residuals' Jacobians are computed: ``differences`` (forward differences, all 17
-    parameter sets of an element in one batched evaluation; the fastest on the CPU),
-    ``forward_ad`` (16 tangents in one batched forward-mode autograd pass: exact, about 3× slower
-    on the CPU), ``auto``: differences in float64, forward-mode in float32 (where a difference
-    step cannot be both small and above the rounding of world coordinates)."""
+    jacobian: Literal["auto", "rigid", "differences", "forward_ad"] = "auto"
+    """How the residuals' Jacobians are computed. ``rigid`` (``auto``): every part moves rigidly
+    with its frame (:func:`~armtrack.tracker.fitting.upper_surface.part_frames`), so a distance's
+    derivative is its gradient in space (one reverse pass over the points) dotted with the
+    frame's velocity (forward-mode autograd of the kinematics alone); exact, one distance
+    evaluation per Jacobian instead of 17 (docs/tracker_upper.md, "Jacobians"). The references it
+    is tested against: ``differences`` (forward differences, the 17 parameter sets in one batched
+    evaluation; float64) and ``forward_ad`` (16 tangents through the whole objective)."""
 
     def __post_init__(self) -> None:
         for name in ("elbow", "pronation"):
@@ -147,24 +157,63 @@ class _Objective:
             (math.radians(cfg.elbow_min_deg), math.radians(cfg.elbow_max_deg)),
             (math.radians(cfg.pronation_min_deg), math.radians(cfg.pronation_max_deg)),
         )
+        self._tree: cKDTree | None = None
+        self._template: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None
 
     def _samples(self, pose: UpperBodyPose) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        ss = surface_samples(pose, self.cfg.model_samples_density)
-        return ss.points_mm, ss.normals, ss.exposed
+        """The model → data samples at ``pose``: points and normals ``(B, M, 3)``, part ids
+        ``(M,)``. Samples ride rigidly on their part's frame, so with the sizes fixed they are
+        :func:`surface_samples` once, kept in frame coordinates and moved with the frames; with
+        sizes that require grad (calibration) :func:`surface_samples` itself."""
+        density = self.cfg.model_samples_density
+        if self.sizes.requires_grad:
+            ss = surface_samples(pose, density, exposed=False)
+            return ss.points_mm, ss.normals, ss.part
+        R, o = part_frames(pose)  # (B, 7, 3, 3), (B, 7, 3)
+        if self._template is None:
+            ss = surface_samples(pose[:1].detach(), density, exposed=False)
+            f = torch.tensor(PART_FRAME, device=ss.part.device)[ss.part]
+            Rt = R[0, f].detach().transpose(-1, -2)  # (M, 3, 3)
+            local = (Rt @ (ss.points_mm[0] - o[0, f].detach())[..., None])[..., 0]
+            normal = (Rt @ ss.normals[0][..., None])[..., 0]
+            self._template = (local, normal, ss.part)
+        local, normal, part = self._template
+        f = torch.tensor(PART_FRAME, device=part.device)[part]
+        Rf = R[:, f]  # (B, M, 3, 3)
+        return (
+            o[:, f] + (Rf @ local[..., None])[..., 0],
+            (Rf @ normal[..., None])[..., 0],
+            part,
+        )
 
-    def associate(self, x: torch.Tensor, ref: torch.Tensor) -> _Association | None:
-        """Nearest cloud points and used samples at ``x`` (no autograd)."""
+    def _nearest(self, s: torch.Tensor) -> torch.Tensor:
+        """Index ``(B, M)`` of the nearest cloud point of each sample ``s (B, M, 3)``: a KD-tree
+        of the cloud on the CPU (built once per frame), a brute-force search on other devices."""
+        if s.device.type != "cpu":
+            return torch.cdist(s, self.points[None].expand(s.shape[0], -1, -1)).argmin(-1)
+        if self._tree is None:
+            self._tree = cKDTree(self.points.detach().numpy())
+        _, idx = self._tree.query(s.detach().reshape(-1, 3).numpy())
+        return torch.as_tensor(idx, dtype=torch.int64).reshape(s.shape[:-1])
+
+    def associate(
+        self, x: torch.Tensor, ref: torch.Tensor, pose: UpperBodyPose | None = None
+    ) -> _Association | None:
+        """Nearest cloud points and used samples at ``x`` (no autograd; ``pose``: the body
+        posed at ``x``, when the caller has it)."""
         if not self.use_m2d:
             return None
         with torch.no_grad():
-            pose = forward_upper_body(unpack_params(x, ref), self.sizes)
-            s, n, exposed = self._samples(pose)
-            used = exposed
+            if pose is None:
+                pose = forward_upper_body(unpack_params(x, ref), self.sizes)
+            s, n, part = self._samples(pose)
+            # exposed: not inside another part by more than 1 mm (as surface_samples)
+            used = nearest_part_distances(s, pose, part)[0] > -1.0
             if self.viewpoints is not None:
                 to_cam = self.viewpoints[None, None] - s[..., None, :]
                 cos = (n[..., None, :] * to_cam).sum(-1) / torch.linalg.vector_norm(to_cam, dim=-1)
                 used = used & (cos.amax(-1) > self.cfg.visible_cos)
-            nearest = torch.cdist(s, self.points[None].expand(s.shape[0], -1, -1)).argmin(-1)
+            nearest = self._nearest(s)
         return _Association(nearest, used.to(s.dtype))
 
     def residuals(
@@ -172,28 +221,46 @@ class _Objective:
     ) -> dict[str, torch.Tensor]:
         """Residuals ``(B, n)`` per term: ``data`` and ``model_to_data`` distances (mm), and the
         priors' square roots ``shoulder``, ``elbow``, ``pronation`` (weights included)."""
-        cfg = self.cfg
         params = unpack_params(x, ref)
         pose = forward_upper_body(params, self.sizes)
         B = x.shape[0]
         empty = x.new_zeros(B, 0)
         out = dict.fromkeys(TERM_NAMES, empty)
         if self.points.shape[0]:
-            out["data"] = surface_distance(self.points, pose)
+            if self._plain(x):  # values only: the compiled kernel
+                out["data"] = nearest_part_distances(self.points, pose)[0]
+            else:  # differentiable (calibration, the forward-mode reference)
+                out["data"] = surface_distance(self.points, pose)
         if assoc is not None:
-            s = surface_samples(pose, cfg.model_samples_density).points_mm
+            s = self._samples(pose)[0]
             diff = s - self.points[assoc.nearest]
             out["model_to_data"] = torch.sqrt((diff * diff).sum(-1) + 1e-12)
-        if cfg.use_limits:
-            if self.limits is not None:
-                q = params.shoulder_q
-                u = self.limits.penalty_residual(q.reshape(-1, 4), check=False)
-                out["shoulder"] = math.sqrt(cfg.shoulder_weight) * u.reshape(B, 2)
-            (elo, ehi), (plo, phi) = self.ranges
-            out["elbow"] = math.sqrt(cfg.elbow_weight) * _range_residual(params.elbow_rad, elo, ehi)
-            out["pronation"] = math.sqrt(cfg.pronation_weight) * _range_residual(
-                params.pronation_rad, plo, phi
-            )
+        out.update(self._prior_residuals(params))
+        return out
+
+    def _plain(self, x: torch.Tensor) -> bool:
+        """Whether residuals at ``x`` need no derivatives (no autograd, not a dual tensor)."""
+        if torch.is_grad_enabled() and (x.requires_grad or self.sizes.requires_grad):
+            return False
+        return fwAD.unpack_dual(x).tangent is None
+
+    def _prior_residuals(self, params: UpperBodyParams) -> dict[str, torch.Tensor]:
+        """The priors' residuals ``(B, 2)`` (square roots of the weighted penalties); none
+        without ``use_limits``."""
+        cfg = self.cfg
+        out: dict[str, torch.Tensor] = {}
+        if not cfg.use_limits:
+            return out
+        B = params.elbow_rad.shape[0]
+        if self.limits is not None:
+            q = params.shoulder_q
+            u = self.limits.penalty_residual(q.reshape(-1, 4), check=False)
+            out["shoulder"] = math.sqrt(cfg.shoulder_weight) * u.reshape(B, 2)
+        (elo, ehi), (plo, phi) = self.ranges
+        out["elbow"] = math.sqrt(cfg.elbow_weight) * _range_residual(params.elbow_rad, elo, ehi)
+        out["pronation"] = math.sqrt(cfg.pronation_weight) * _range_residual(
+            params.pronation_rad, plo, phi
+        )
         return out
 
     def robust_coefficients(
@@ -235,9 +302,17 @@ class _Objective:
         return self.terms(self.residuals(x, ref, assoc), assoc)
 
     def jacobian(
-        self, x: torch.Tensor, ref: torch.Tensor, assoc: _Association | None, method: str
+        self,
+        x: torch.Tensor,
+        ref: torch.Tensor,
+        assoc: _Association | None,
+        method: str,
+        pose: UpperBodyPose | None = None,
     ) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
-        """Residuals at ``x`` (per term ``(B, n)``) and the stacked Jacobian ``(B, 16, K)``."""
+        """Residuals at ``x`` (per term ``(B, n)``) and the stacked Jacobian ``(B, 16, K)``
+        (``pose``: the body posed at ``x``, when the caller has it)."""
+        if method == "rigid":
+            return self._jacobian_rigid(x, ref, assoc, pose)
         B = x.shape[0]
         keys = TERM_NAMES
         assoc_k = None if assoc is None else assoc.repeat(N_DOF + (method == "differences"))
@@ -266,14 +341,112 @@ class _Objective:
         split = dict(zip(keys, torch.split(r0, sizes, dim=-1), strict=True))
         return split, J
 
+    def _central(self, x: torch.Tensor, f) -> torch.Tensor:  # type: ignore[no-untyped-def]
+        """Central differences ``(B, 16, ...)`` of ``f(x (B', 16)) -> (B', ...)`` in float64 with
+        step :data:`_CD_STEP` (all ``2·16`` evaluations in one batch; truncation error about
+        ``h²``: ~1e-10 of the value's scale)."""
+        B = x.shape[0]
+        x64 = x.detach().to(torch.float64)
+        h = _CD_STEP * torch.eye(N_DOF, dtype=torch.float64, device=x.device)
+        xs = torch.cat((x64[:, None] + h, x64[:, None] - h), 1).reshape(-1, N_DOF)
+        v = f(xs)
+        v = v.reshape(B, 2, N_DOF, *v.shape[1:])
+        return ((v[:, 0] - v[:, 1]) / (2.0 * _CD_STEP)).to(x.dtype)
+
+    def _frame_twists(
+        self, x: torch.Tensor, ref: torch.Tensor, pose: UpperBodyPose
+    ) -> torch.Tensor:
+        """Per parameter the velocity of each rigid frame: ``(B, 16, 7, 6)`` rows ``(ω, ȯ)`` with
+        ``ω`` the angular velocity (world, per unit of the parameter) and ``ȯ`` the origin's
+        velocity (mm), by central differences of the kinematics alone (cheap: no surface);
+        ``pose`` is the body posed at ``x``."""
+        ref64 = ref.detach().to(torch.float64).repeat_interleave(2 * N_DOF, 0)
+        sizes64 = self.sizes.detach().to(torch.float64)
+
+        def frames(xs: torch.Tensor) -> torch.Tensor:
+            R, o = part_frames(forward_upper_body(unpack_params(xs, ref64), sizes64))
+            return torch.cat((R.flatten(-2), o), -1)  # (B', 7, 12)
+
+        d = self._central(x, frames)  # (B, 16, 7, 12)
+        with torch.no_grad():
+            R0, _ = part_frames(pose)
+        W = d[..., :9].reshape(*d.shape[:-1], 3, 3) @ R0[:, None].transpose(-1, -2)  # ω×
+        omega = torch.stack((W[..., 2, 1], W[..., 0, 2], W[..., 1, 0]), -1)
+        return torch.cat((omega, d[..., 9:]), -1)
+
+    def _jacobian_rigid(
+        self,
+        x: torch.Tensor,
+        ref: torch.Tensor,
+        assoc: _Association | None,
+        pose: UpperBodyPose | None = None,
+    ) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
+        """:meth:`jacobian` by rigid part motion (``UpperFitConfig.jacobian``): a residual ``r``
+        at a point ``p`` whose part rides on frame ``f`` changes as ``∂r/∂θ = g · (ω_f × (p −
+        o_f) + ȯ_f) = (ω_f, ȯ_f) · ((p − o_f) × g, g)`` with ``g = ∂r/∂p``."""
+        B, N = x.shape[0], self.points.shape[0]
+        params = unpack_params(x, ref)
+        frame_of = torch.tensor(PART_FRAME, dtype=torch.int64, device=x.device)
+        with torch.no_grad():
+            if pose is None:
+                pose = forward_upper_body(params, self.sizes)
+            _, origin = part_frames(pose)  # (B, 7, 3)
+        twists = self._frame_twists(x, ref, pose)  # (B, 16, 7, 6)
+        res: dict[str, torch.Tensor] = dict.fromkeys(TERM_NAMES, x.new_zeros(B, 0))
+        blocks = []
+
+        def rigid_block(p: torch.Tensor, g: torch.Tensor, frame: torch.Tensor) -> torch.Tensor:
+            """``(B, 16, n)`` from points ``p``, spatial gradients ``g`` ``(B, n, 3)`` and their
+            frames ``frame (B, n)``: every frame's twist against every lever, then each point's
+            own frame picked (cheaper than gathering a twist per point)."""
+            o = torch.gather(origin, 1, frame[..., None].expand(-1, -1, 3))
+            lever = torch.cat((torch.linalg.cross(p - o, g, dim=-1), g), -1)  # (B, n, 6)
+            every = twists.reshape(B, N_DOF * 7, 6) @ lever.transpose(-1, -2)  # (B, 16·7, n)
+            every = every.reshape(B, N_DOF, 7, -1)
+            return torch.gather(every, 2, frame[:, None, None, :].expand(-1, N_DOF, 1, -1))[:, :, 0]
+
+        if N:
+            d, part, g = nearest_part_distances(self.points, pose)
+            res["data"] = d
+            # the point is fixed, the surface moves: the distance changes by −g · v
+            blocks.append(-rigid_block(self.points.expand(B, N, 3), g, frame_of[part]))
+        if assoc is not None:
+            s, _, part = self._samples(pose)
+            diff = s - self.points[assoc.nearest]
+            r = torch.sqrt((diff * diff).sum(-1) + 1e-12)
+            res["model_to_data"] = r
+            blocks.append(rigid_block(s, diff / r[..., None], frame_of[part].expand(B, -1)))
+        prior_keys = self._prior_keys() if self.cfg.use_limits else ()
+        if prior_keys:
+            pri = self._prior_residuals(params)
+            ref64 = ref.detach().to(torch.float64).repeat_interleave(2 * N_DOF, 0)
+
+            def priors(xs: torch.Tensor) -> torch.Tensor:
+                r = self._prior_residuals(unpack_params(xs, ref64))
+                return torch.cat([r[k] for k in prior_keys], -1)
+
+            blocks.append(self._central(x, priors))
+            for k in prior_keys:
+                res[k] = pri[k]
+        J = torch.cat(blocks, -1) if blocks else x.new_zeros(B, N_DOF, 0)
+        return res, J
+
+    def _prior_keys(self) -> tuple[str, ...]:
+        """The prior terms that have residuals (the shoulder only with a model)."""
+        keys = ("shoulder",) if self.limits is not None else ()
+        return (*keys, "elbow", "pronation")
+
     def normal_equations(
         self, x: torch.Tensor, ref: torch.Tensor, method: str
-    ) -> tuple[torch.Tensor, torch.Tensor, _Association | None]:
+    ) -> tuple[torch.Tensor, torch.Tensor, _Association | None, torch.Tensor]:
         """Gradient ``(B, 16)`` and Gauss–Newton Hessian ``(B, 16, 16)`` at ``x`` (robust terms
-        by reweighting: ``∇ = Σ 2 c ω r J``, ``H = Σ 2 c ω J Jᵀ`` with ``ω = ρ'(r) / 2r``)."""
+        by reweighting: ``∇ = Σ 2 c ω r J``, ``H = Σ 2 c ω J Jᵀ`` with ``ω = ρ'(r) / 2r``), the
+        model → data pairs found at ``x`` and the objective ``(B,)`` at ``x`` with those pairs."""
         cfg = self.cfg
-        assoc = self.associate(x, ref)
-        res, J = self.jacobian(x, ref, assoc, method)
+        with torch.no_grad():
+            pose = forward_upper_body(unpack_params(x, ref), self.sizes)
+        assoc = self.associate(x, ref, pose)
+        res, J = self.jacobian(x, ref, assoc, method, pose)
         c = self.robust_coefficients(res, assoc)
         w = []
         for k in TERM_NAMES:
@@ -285,8 +458,10 @@ class _Objective:
         r0 = torch.cat([res[k] for k in TERM_NAMES], -1)
         grad = (J @ (cw * r0)[..., None])[..., 0]
         H = (J * cw[:, None, :]) @ J.transpose(-1, -2)
-        return grad, H, assoc
+        return grad, H, assoc, sum(self.terms(res, assoc).values())  # type: ignore[return-value]
 
 
 #: Forward-difference step (radians and mm alike), float64.
 _FD_STEP = 1e-6
+#: Central-difference step of the rigid Jacobian's kinematics and priors (radians and mm), float64.
+_CD_STEP = 1e-5

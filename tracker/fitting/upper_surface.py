@@ -43,10 +43,16 @@ from armtrack.tracker.fitting.upper_body import size_index
 from armtrack.tracker.fitting.upper_kinematics import UpperBodyPose
 
 __all__ = [
+    "CAPSULE_PARTS",
+    "HAND_PARTS",
     "N_PARTS",
+    "PART_FRAME",
     "PART_NAMES",
+    "PartShapes",
     "SurfaceSamples",
     "part_distances",
+    "part_frames",
+    "part_shapes",
     "surface_distance",
     "surface_samples",
 ]
@@ -64,6 +70,11 @@ PART_NAMES = (
     "left_hand",
 )
 N_PARTS = len(PART_NAMES)
+
+#: Per part (:data:`PART_NAMES` order) the frame of :func:`part_frames` it is rigid in: the
+#: thorax (0) carries torso, girdle, neck and head; then upper arm, forearm and hand of the right
+#: arm (1, 2, 3) and of the left (4, 5, 6).
+PART_FRAME = (0, 0, 0, 0, 1, 2, 3, 4, 5, 6)
 
 _I = {
     n: size_index(n)
@@ -155,6 +166,77 @@ def _slab(
     return torch.sqrt(qx * qx + u[..., 1] ** 2 + qz * qz + 1e-12) - r[..., None]
 
 
+@dataclass(frozen=True)
+class PartShapes:
+    """The posed body's parts as three kinds of primitive (world mm, batch dims ``...``): what
+    :func:`part_distances` (and the fit's compiled kernel,
+    :mod:`armtrack.tracker.fitting.upper_distance_kernel`) measure distances to.
+
+    Attributes:
+        torso_centre, torso_R, torso_axes: ``(..., 3)``, ``(..., 3, 3)``, ``(..., 3)`` the
+            torso ellipsoid (centre, axes as columns, semi-axes).
+        cap_a, cap_b, cap_r: ``(..., 7, 3)`` ×2 and ``(..., 7)`` capsules ``a → b`` of radius
+            ``r``: girdle, neck, head (zero length), right upper arm, right forearm, left upper
+            arm, left forearm (:data:`CAPSULE_PARTS`).
+        hand_centre, hand_R: ``(..., 2, 3)``, ``(..., 2, 3, 3)`` the hand slabs (right, left).
+        hand_half: ``(..., 3)`` the slab's half length, half width and radius.
+    """
+
+    torso_centre: torch.Tensor
+    torso_R: torch.Tensor
+    torso_axes: torch.Tensor
+    cap_a: torch.Tensor
+    cap_b: torch.Tensor
+    cap_r: torch.Tensor
+    hand_centre: torch.Tensor
+    hand_R: torch.Tensor
+    hand_half: torch.Tensor
+
+
+#: The part ids (:data:`PART_NAMES`) of :attr:`PartShapes.cap_a`'s capsules and of the hands.
+CAPSULE_PARTS = (1, 2, 3, 4, 5, 7, 8)
+HAND_PARTS = (6, 9)
+
+
+def part_shapes(pose: UpperBodyPose) -> PartShapes:
+    """The primitives of ``pose`` (:class:`PartShapes`), differentiable in pose and sizes."""
+    g = _geometry(pose)
+    s = pose.sizes
+    r_up, r_fore = _size(s, "upper_arm_radius_mm"), _size(s, "forearm_radius_mm")
+    sh, el, wr = pose.shoulder_mm, pose.elbow_mm, pose.wrist_mm
+    ends = [
+        torch.broadcast_tensors(*pair)
+        for pair in (
+            g.girdle[:2],
+            g.neck[:2],
+            (g.head[0], g.head[0]),
+            (sh[..., 0, :], el[..., 0, :]),
+            (el[..., 0, :], wr[..., 0, :]),
+            (sh[..., 1, :], el[..., 1, :]),
+            (el[..., 1, :], wr[..., 1, :]),
+        )
+    ]
+    th = _size(s, "hand_thickness_mm")
+    half = torch.stack(
+        (0.5 * (_size(s, "hand_length_mm") - th), 0.5 * (_size(s, "hand_width_mm") - th), 0.5 * th),
+        -1,
+    )
+    return PartShapes(
+        torso_centre=g.torso_centre,
+        torso_R=pose.R_world_thorax,
+        torso_axes=g.torso_axes,
+        cap_a=torch.stack([e[0] for e in ends], -2),
+        cap_b=torch.stack([e[1] for e in ends], -2),
+        cap_r=torch.stack(
+            torch.broadcast_tensors(g.girdle[2], g.neck[2], g.head[1], r_up, r_fore, r_up, r_fore),
+            -1,
+        ),
+        hand_centre=pose.hand_mm,
+        hand_R=pose.R_world_hand,
+        hand_half=half,
+    )
+
+
 def part_distances(points_mm: torch.Tensor, pose: UpperBodyPose) -> torch.Tensor:
     """Signed distance (mm, > 0 outside) of points to every part of the posed body.
 
@@ -172,29 +254,55 @@ def part_distances(points_mm: torch.Tensor, pose: UpperBodyPose) -> torch.Tensor
     check_last_dims(p, "points_mm", (3,), "world points in mm")
     if p.ndim < 2:
         raise ValueError(f"points_mm: expected shape (..., N, 3), got {tuple(p.shape)}")
-    g = _geometry(pose)
-    s = pose.sizes
-    u = _local(p, g.torso_centre, pose.R_world_thorax)
-    d = [_ellipsoid(u, g.torso_axes)]
-    for a, b, r in (g.girdle, g.neck):
-        d.append(segment_distance(p, a, b) - r[..., None])
-    d.append(torch.linalg.vector_norm(p - g.head[0][..., None, :], dim=-1) - g.head[1][..., None])
-    r_up, r_fore = _size(s, "upper_arm_radius_mm"), _size(s, "forearm_radius_mm")
-    th = _size(s, "hand_thickness_mm")
-    half_len = 0.5 * (_size(s, "hand_length_mm") - th)
-    half_w = 0.5 * (_size(s, "hand_width_mm") - th)
-    for k in range(2):
-        d.append(
-            segment_distance(p, pose.shoulder_mm[..., k, :], pose.elbow_mm[..., k, :])
-            - r_up[..., None]
-        )
-        d.append(
-            segment_distance(p, pose.elbow_mm[..., k, :], pose.wrist_mm[..., k, :])
-            - r_fore[..., None]
-        )
-        uh = _local(p, pose.hand_mm[..., k, :], pose.R_world_hand[..., k, :, :])
-        d.append(_slab(uh, half_len, half_w, 0.5 * th))
-    return torch.stack(torch.broadcast_tensors(*d), dim=-1)
+    sh = part_shapes(pose)
+    torso = _ellipsoid(_local(p, sh.torso_centre, sh.torso_R), sh.torso_axes)
+    # segment_distance of (..., 1, N, 3) points to the (..., 7, 3) capsules' axes: (..., 7, N)
+    caps = segment_distance(p[..., None, :, :], sh.cap_a, sh.cap_b).transpose(-1, -2)
+    caps = caps - sh.cap_r[..., None, :]
+    rel = p[..., :, None, :] - sh.hand_centre[..., None, :, :]  # (..., N, 2, 3)
+    uh = (rel[..., None, :] @ sh.hand_R[..., None, :, :, :])[..., 0, :]
+    h = sh.hand_half[..., None, :]
+    hands = _slab(uh, h[..., 0], h[..., 1], h[..., 2])  # (..., N, 2)
+    torso, caps, hands = _broadcast_rows(torso[..., None], caps, hands)
+    return torch.cat((torso, caps[..., :5], hands[..., :1], caps[..., 5:], hands[..., 1:]), dim=-1)
+
+
+def _broadcast_rows(*t: torch.Tensor) -> list[torch.Tensor]:
+    """Broadcast ``(..., N, k_i)`` tensors over every dim but the last."""
+    shape = torch.broadcast_shapes(*(x.shape[:-1] for x in t))
+    return [x.expand(*shape, x.shape[-1]) for x in t]
+
+
+def part_frames(pose: UpperBodyPose) -> tuple[torch.Tensor, torch.Tensor]:
+    """The seven rigid frames the parts ride on (:data:`PART_FRAME`): rotations ``(..., 7, 3, 3)``
+    and origins ``(..., 7, 3)`` world mm (thorax at IJ; upper arm at the shoulder, forearm at the
+    elbow, hand at the hand's centre). Each part's surface, and its samples, move rigidly with
+    its frame when the pose parameters change (the sizes held): what the fit's Jacobians use."""
+    R = torch.stack(
+        (
+            pose.R_world_thorax,
+            pose.R_world_upper[..., 0, :, :],
+            pose.R_world_fore[..., 0, :, :],
+            pose.R_world_hand[..., 0, :, :],
+            pose.R_world_upper[..., 1, :, :],
+            pose.R_world_fore[..., 1, :, :],
+            pose.R_world_hand[..., 1, :, :],
+        ),
+        dim=-3,
+    )
+    o = torch.stack(
+        (
+            pose.T_world_thorax[..., :3, 3],
+            pose.shoulder_mm[..., 0, :],
+            pose.elbow_mm[..., 0, :],
+            pose.hand_mm[..., 0, :],
+            pose.shoulder_mm[..., 1, :],
+            pose.elbow_mm[..., 1, :],
+            pose.hand_mm[..., 1, :],
+        ),
+        dim=-2,
+    )
+    return R, o
 
 
 def surface_distance(points_mm: torch.Tensor, pose: UpperBodyPose) -> torch.Tensor:
@@ -214,13 +322,14 @@ class SurfaceSamples:
         points_mm: ``(..., M, 3)`` world points on the surface, differentiable.
         normals: ``(..., M, 3)`` outward unit normals.
         part: ``(M,)`` int64 part id (:data:`PART_NAMES`) of each sample.
-        exposed: ``(..., M)`` bool, the sample is not inside another part (by more than 1 mm).
+        exposed: ``(..., M)`` bool, the sample is not inside another part (by more than 1 mm);
+            ``None`` when :func:`surface_samples` was asked not to test it.
     """
 
     points_mm: torch.Tensor
     normals: torch.Tensor
     part: torch.Tensor
-    exposed: torch.Tensor
+    exposed: torch.Tensor | None
 
 
 def _fibonacci(n: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
@@ -268,7 +377,9 @@ def _frame_from_axis(axis: torch.Tensor, side: torch.Tensor) -> torch.Tensor:
     return torch.stack((axis, side, torch.linalg.cross(axis, side, dim=-1)), -1)
 
 
-def surface_samples(pose: UpperBodyPose, density: int = 6) -> SurfaceSamples:
+def surface_samples(
+    pose: UpperBodyPose, density: int = 6, *, exposed: bool = True
+) -> SurfaceSamples:
     """Points on every part's surface, a fixed pattern per part (so the count ``M`` depends only
     on ``density``), moving with the pose and the sizes (differentiable in both).
 
@@ -279,6 +390,9 @@ def surface_samples(pose: UpperBodyPose, density: int = 6) -> SurfaceSamples:
     Args:
         pose: an :class:`armtrack.tracker.fitting.upper_kinematics.UpperBodyPose`, batch ``...``.
         density: samples per unit of the pattern (≥ 2).
+        exposed: test which samples lie inside another part (``SurfaceSamples.exposed``; a
+            distance query of every sample to every part); ``False`` skips it (``None``), for
+            callers that hold the exposure of an earlier call.
 
     Raises:
         ValueError: ``density < 2``.
@@ -317,7 +431,7 @@ def surface_samples(pose: UpperBodyPose, density: int = 6) -> SurfaceSamples:
     for part, (ga, gb, gr), Rf in ((1, g.girdle, R_g), (2, g.neck, R_n)):
         add(*_capsule_samples(ga, gb, gr, Rf, cap), part)
     hc, hr = g.head
-    dirs = sph.expand(*hc.shape[:-1], *sph.shape)
+    dirs = (R_t[..., None, :, :] @ sph[..., None])[..., 0]  # turning with the thorax: rigid
     add(hc[..., None, :] + hr[..., None, None] * dirs, dirs, 3)
     # arms
     th = _size(s, "hand_thickness_mm")
@@ -356,12 +470,14 @@ def surface_samples(pose: UpperBodyPose, density: int = 6) -> SurfaceSamples:
     points = torch.cat([p.expand(*batch, *p.shape[-2:]) for p in pts], -2)
     normals = torch.cat([q.expand(*batch, *q.shape[-2:]) for q in nrm], -2)
     part = torch.tensor(ids, dtype=torch.int64, device=dev)
+    if not exposed:
+        return SurfaceSamples(points_mm=points, normals=normals, part=part, exposed=None)
     with torch.no_grad():
         d = part_distances(points.detach(), pose.detach())
         own = torch.nn.functional.one_hot(part, N_PARTS).to(torch.bool)
         d = d.masked_fill(own, math.inf)
-        exposed = d.amin(-1) > -1.0
-    return SurfaceSamples(points_mm=points, normals=normals, part=part, exposed=exposed)
+        out = d.amin(-1) > -1.0
+    return SurfaceSamples(points_mm=points, normals=normals, part=part, exposed=out)
 
 
 def _hand_template(

@@ -1,0 +1,165 @@
+"""The fit's fast paths pinned to their references: the compiled nearest-part kernel against
+``part_distances`` with autograd, the rigid-motion Jacobian against forward-mode autograd through
+the whole objective, and the model → data samples moved as rigid templates against
+``surface_samples`` posed afresh."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from armtrack.limits import JointLimitModel
+from armtrack.limits.synth import SyntheticSubject
+from armtrack.tracker.fitting.upper_body import UpperBodySizes, as_size_tensor
+from armtrack.tracker.fitting.upper_distance_kernel import (
+    nearest_part_distances,
+    nearest_part_distances_torch,
+)
+from armtrack.tracker.fitting.upper_fit import TERM_NAMES, UpperFitConfig, fit_upper_body
+from armtrack.tracker.fitting.upper_kinematics import (
+    UpperBodyParams,
+    forward_upper_body,
+    pack_params,
+)
+from armtrack.tracker.fitting.upper_objective import _Objective
+from armtrack.tracker.fitting.upper_surface import part_distances, surface_samples
+
+F64 = torch.float64
+SIZES = UpperBodySizes()
+
+
+def random_params(batch: int, seed: int, dtype: torch.dtype = F64) -> UpperBodyParams:
+    """Random poses about a standing body (thorax within ~25°, arms anywhere)."""
+    g = torch.Generator().manual_seed(seed)
+
+    def r(*shape: int) -> torch.Tensor:
+        return torch.randn(*shape, generator=g, dtype=F64)
+
+    fields = (
+        0.4 * r(batch, 3),
+        torch.tensor([0.0, 0.0, 1300.0], dtype=F64) + 60.0 * r(batch, 3),
+        torch.nn.functional.normalize(r(batch, 2, 4), dim=-1),
+        1.2 * torch.rand(batch, 2, generator=g, dtype=F64),
+        r(batch, 2),
+    )
+    return UpperBodyParams(*(t.to(dtype) for t in fields))
+
+
+def points_near(pose_params: UpperBodyParams, n: int, seed: int) -> torch.Tensor:
+    """Points on, inside and around the body (every part nearest to some)."""
+    g = torch.Generator().manual_seed(seed)
+    ss = surface_samples(forward_upper_body(pose_params[0], SIZES), 6)
+    base = ss.points_mm[torch.randint(ss.points_mm.shape[0], (n,), generator=g)]
+    return base + 40.0 * torch.randn(n, 3, generator=g, dtype=base.dtype)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_kernel_matches_part_distances(seed: int) -> None:
+    params = random_params(4, seed)
+    pose = forward_upper_body(params, SIZES)
+    pts = points_near(params, 3000, seed)
+    d, part, g = nearest_part_distances(pts, pose)
+    d_ref, part_ref, g_ref = nearest_part_distances_torch(pts, pose)
+    D = part_distances(pts, pose)
+    assert torch.allclose(d, D.amin(-1), atol=1e-9, rtol=0)
+    assert torch.equal(part, part_ref)
+    assert len(torch.unique(part)) == 10  # every part is somebody's nearest
+    assert torch.allclose(d, d_ref, atol=1e-9, rtol=0)
+    assert torch.allclose(g, g_ref, atol=1e-9, rtol=0)
+    outside = d > 1.0
+    assert torch.allclose(g[outside].norm(dim=-1)[part[outside] > 0], torch.ones(1, dtype=F64))
+
+
+def test_kernel_exclude_matches_masked_reference() -> None:
+    params = random_params(2, 5)
+    pose = forward_upper_body(params, SIZES)
+    ss = surface_samples(pose[0], 4)
+    d, part, _ = nearest_part_distances(ss.points_mm, pose[:1], ss.part)
+    d_ref, part_ref, _ = nearest_part_distances_torch(ss.points_mm, pose[:1], ss.part)
+    assert torch.allclose(d, d_ref, atol=1e-9, rtol=0)
+    assert torch.equal(part, part_ref)
+    assert not bool((part == ss.part).any())
+    assert torch.equal(d[0] > -1.0, ss.exposed)  # the exposure test of surface_samples
+
+
+def test_kernel_float32_and_batched_points() -> None:
+    params = random_params(3, 7, torch.float32)
+    pose = forward_upper_body(params, SIZES)
+    pts = points_near(params, 500, 7).float()
+    d, part, g = nearest_part_distances(pts[None].expand(3, -1, -1), pose)
+    assert d.dtype == torch.float32 and g.dtype == torch.float32 and part.dtype == torch.int64
+    assert torch.allclose(d, part_distances(pts, pose).amin(-1), atol=1e-3, rtol=0)
+
+
+@pytest.fixture(scope="module")
+def model() -> JointLimitModel:
+    q = SyntheticSubject().sample_valid(3000, torch.Generator().manual_seed(0))
+    return JointLimitModel.fit(q, {"guided": {"steps": 60, "refine_rounds": 0}})
+
+
+def _objective(
+    model: JointLimitModel, dtype: torch.dtype
+) -> tuple[_Objective, torch.Tensor, torch.Tensor]:
+    truth = random_params(1, 11)
+    ss = surface_samples(forward_upper_body(truth, SIZES), 6)
+    pts = ss.points_mm[0][ss.exposed[0]]
+    x = pack_params(truth, truth.shoulder_q).repeat(3, 1)
+    x = x + 0.05 * torch.randn(x.shape, generator=torch.Generator().manual_seed(3), dtype=F64)
+    x[:, 9] = -0.3  # the right elbow bent backwards and the left pronation out of range
+    x[:, 15] = 2.0
+    cfg = UpperFitConfig(elbow_min_deg=0.0)
+    view = torch.tensor([[0.0, 3000.0, 1400.0], [1500.0, 2500.0, 1600.0]], dtype=F64)
+    obj = _Objective(pts.to(dtype), as_size_tensor(SIZES, dtype=dtype), model, cfg, view.to(dtype))
+    return obj, x.to(dtype), truth.shoulder_q.repeat(3, 1, 1).to(dtype)
+
+
+def test_rigid_jacobian_matches_forward_mode(model: JointLimitModel) -> None:
+    obj, x, ref = _objective(model, F64)
+    assoc = obj.associate(x, ref)
+    r_rigid, J_rigid = obj.jacobian(x, ref, assoc, "rigid")
+    r_ad, J_ad = obj.jacobian(x, ref, assoc, "forward_ad")
+    for k in TERM_NAMES:
+        assert r_rigid[k].shape == r_ad[k].shape and r_rigid[k].numel() > 0, k
+        assert torch.allclose(r_rigid[k], r_ad[k], atol=1e-9, rtol=0), k
+    scale = float(J_ad.abs().max())
+    assert float((J_rigid - J_ad).abs().max()) < 1e-7 * scale
+
+
+def test_rigid_jacobian_float32(model: JointLimitModel) -> None:
+    obj, x, ref = _objective(model, torch.float32)
+    assoc = obj.associate(x, ref)
+    _, J = obj.jacobian(x, ref, assoc, "rigid")
+    obj64, x64, ref64 = _objective(model, F64)
+    _, J64 = obj64.jacobian(x64, ref64, obj64.associate(x64, ref64), "rigid")
+    assert J.dtype == torch.float32
+    assert float((J.double() - J64).abs().max()) < 1e-3 * float(J64.abs().max())
+
+
+def test_rigid_samples_match_surface_samples(model: JointLimitModel) -> None:
+    obj, _, _ = _objective(model, F64)
+    a, b = (forward_upper_body(random_params(2, s), SIZES) for s in (20, 21))
+    obj._samples(a)  # builds the templates at one pose
+    s, n, part = obj._samples(b)  # ...and moves them to another
+    ref = surface_samples(b, obj.cfg.model_samples_density, exposed=False)
+    assert torch.equal(part, ref.part)
+    assert torch.allclose(s, ref.points_mm, atol=1e-9, rtol=0)
+    assert torch.allclose(n, ref.normals, atol=1e-12, rtol=0)
+
+
+def test_fit_rigid_and_differences_agree(model: JointLimitModel) -> None:
+    truth = random_params(1, 31)[0]
+    ss = surface_samples(forward_upper_body(truth, SIZES), 8)
+    pts = ss.points_mm[ss.exposed]
+    x = pack_params(truth, truth.shoulder_q)
+    x = x + 0.03 * torch.randn(16, generator=torch.Generator().manual_seed(4), dtype=F64)
+    out = {}
+    for method in ("rigid", "differences"):
+        cfg = UpperFitConfig(jacobian=method, max_iter=40, use_limits=False)
+        out[method] = fit_upper_body(pts, x, SIZES, None, cfg, reference_q=truth.shoulder_q)
+    ja, jb = (out[m].pose.joints_mm[0] for m in ("rigid", "differences"))
+    assert float((ja - jb).norm(dim=-1).max()) < 0.5
+    assert math.isclose(
+        float(out["rigid"].objective[0]), float(out["differences"].objective[0]), rel_tol=1e-3
+    )
