@@ -1,9 +1,12 @@
 """Three baseline joint-limit models, fitted on the same range-of-motion quaternions.
 
 Each model has ``fit(quaternions) -> model`` (a classmethod), ``contains(q) -> bool (...)``,
-``project(q) -> q (..., 4)`` (its own clamp) and a ``name``. Quaternions are (w, x, y, z), real
-part first, shape ``(..., 4)``, shoulder frames in the ISB thorax frame (see
-:mod:`armtrack.limits.frames`); ``q`` and ``−q`` get the same answers. Angles are in degrees.
+``project(q) -> q (..., 4)`` (its own clamp), ``penalty_residual(q) -> (...)`` and
+``penalty(q) = penalty_residual(q)²`` (differentiable; radians outside, 0 inside: the maths are in
+:mod:`armtrack.limits.baseline_penalty`) and a ``name``. Quaternions are (w, x, y, z), real part
+first, shape ``(..., 4)``, shoulder frames in the ISB thorax frame (see
+:mod:`armtrack.limits.frames`); ``q`` and ``−q`` get the same answers. Angles are in degrees
+except the penalties' radians.
 
 * :class:`EulerBox` — what rigs and motion-capture tools do: a box on Euler angles.
 * :class:`SwingTwistCone` — what physics engines do (PhysX / Bullet style): an elliptical swing
@@ -23,7 +26,13 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
-from armtrack.checks import as_float_tensor, check_last_dims, flatten_batch
+from armtrack.checks import as_float_tensor, check_last_dims, check_unit_quaternion, flatten_batch
+from armtrack.limits.baseline_penalty import (
+    euler_box_residual,
+    euler_zxy_rad,
+    geodesic_excess,
+    swing_twist_residual,
+)
 from armtrack.limits.frames import REST_ROTATION
 from armtrack.limits.rotations import (
     axis_angle_to_quaternion,
@@ -34,13 +43,13 @@ from armtrack.limits.rotations import (
     quaternion_mean,
     quaternion_multiply,
     quaternion_to_axis_angle,
-    quaternion_to_matrix,
     slerp,
 )
 
 __all__ = ["EulerBox", "NearestNeighbourField", "SwingTwistCone"]
 
 _REST_Q = matrix_to_quaternion(REST_ROTATION)
+_REST_CONJ = tuple(float(v) for v in quaternion_conjugate(_REST_Q).tolist())  # (w, x, y, z)
 _TOL_DEG = 1e-9
 
 
@@ -48,6 +57,12 @@ def _quats(q: object, name: str = "q") -> torch.Tensor:
     t = as_float_tensor(q, name, dtype=torch.float64)
     check_last_dims(t, name, (4,), "quaternions (w, x, y, z)")
     return t / torch.linalg.vector_norm(t, dim=-1, keepdim=True).clamp_min(1e-300)
+
+
+def _penalty_quats(q: object, check: bool) -> torch.Tensor:
+    """``q`` for a penalty: validated unit quaternions ``(..., 4)`` in their own dtype and device
+    (``check``), or trusted as such (the fast path: no checks, no synchronisation)."""
+    return check_unit_quaternion(q, "q") if check else q  # type: ignore[return-value]
 
 
 def _fit_data(q: object) -> torch.Tensor:
@@ -119,13 +134,9 @@ class EulerBox:
 
     @staticmethod
     def angles_deg(q: object) -> torch.Tensor:
-        """Z-X-Y Euler angles ``(..., 3)`` in degrees: flexion, adduction, axial rotation."""
-        q = _quats(q)
-        h = quaternion_to_matrix(quaternion_multiply(q, quaternion_conjugate(_REST_Q).expand_as(q)))
-        b = torch.asin(h[..., 2, 1].clamp(-1.0, 1.0))
-        a = torch.atan2(-h[..., 0, 1], h[..., 1, 1])
-        c = torch.atan2(-h[..., 2, 0], h[..., 2, 2])
-        return torch.rad2deg(torch.stack((a, b, c), dim=-1))
+        """Z-X-Y Euler angles ``(..., 3)`` in degrees: flexion, adduction, axial rotation (the
+        same function as :meth:`penalty_residual`'s, so the two agree at the gimbal lock too)."""
+        return torch.rad2deg(euler_zxy_rad(_quats(q), _REST_CONJ))
 
     @staticmethod
     def from_angles_deg(angles_deg: torch.Tensor) -> torch.Tensor:
@@ -182,6 +193,34 @@ class EulerBox:
         )
         inside = self.contains(q)
         return torch.where(inside[..., None], q, self.from_angles_deg(out))
+
+    def penalty_residual(self, q: object, *, check: bool = True) -> torch.Tensor:
+        """The Euclidean norm of the three Euler angles' excesses beyond their intervals, ``(...)``.
+
+        Flexion and rotation are measured on the circle (to the nearer end), ab/adduction on the
+        line; 0 exactly where :meth:`contains` holds (which adds a 1e-9° tolerance). Within
+        ``√eps`` of the gimbal lock (±90° ab/adduction) flexion and rotation pass no gradient.
+
+        Differentiable in ``q`` by reverse- and forward-mode autograd; the same for ``q`` and
+        ``−q``; its square :meth:`penalty` is C¹ across the boundary.
+
+        Args:
+            q: unit quaternions ``(..., 4)`` (w, x, y, z), float32 or float64, any device.
+            check: ``True`` validates ``q`` (floating point, shape, finite, unit norm; else
+                ``TypeError`` / ``ValueError``); ``False`` trusts a tensor of unit quaternions
+                (an optimiser's inner loop).
+
+        Returns:
+            ``(...)`` radians, in the input's dtype and device.
+        """
+        t = _penalty_quats(q, check)
+        lo = tuple(math.radians(v) for v in self.low_deg)
+        hi = tuple(math.radians(v) for v in self.high_deg)
+        return euler_box_residual(t, _REST_CONJ, lo, hi)
+
+    def penalty(self, q: object, *, check: bool = True) -> torch.Tensor:
+        """:meth:`penalty_residual` squared, ``(...)``, radians²."""
+        return self.penalty_residual(q, check=check) ** 2
 
 
 # --------------------------------------------------------------------------------------------
@@ -304,6 +343,27 @@ class SwingTwistCone:
         out = canonical_quaternion(quaternion_multiply(self._q0().expand_as(rel), rel))
         return torch.where(self.contains(q)[..., None], q, out)
 
+    def penalty_residual(self, q: object, *, check: bool = True) -> torch.Tensor:
+        """The norm of the swing and twist excesses, ``(...)``: ``|(e_swing, e_twist)|``.
+
+        ``e_swing = relu(|s| (1 − 1/r))`` with ``r`` the ellipse radius of the swing vector
+        ``s``: the swing angle beyond the ellipse along the same swing direction; ``e_twist``
+        the twist's excess on the circle. 0 exactly where :meth:`contains` holds (up to its
+        tolerance); smooth at the cone's axis (see
+        :func:`armtrack.limits.baseline_penalty.swing_twist_residual`).
+
+        Arguments, result and differentiability as :meth:`EulerBox.penalty_residual`.
+        """
+        t = _penalty_quats(q, check)
+        w, x, y, z = self.reference
+        a = (math.radians(self.half_angles_deg[0]), math.radians(self.half_angles_deg[1]))
+        lo, hi = self.twist_deg
+        return swing_twist_residual(t, (w, -x, -y, -z), a, math.radians(lo), math.radians(hi - lo))
+
+    def penalty(self, q: object, *, check: bool = True) -> torch.Tensor:
+        """:meth:`penalty_residual` squared, ``(...)``, radians²."""
+        return self.penalty_residual(q, check=check) ** 2
+
 
 # --------------------------------------------------------------------------------------------
 def _chord_to_angle(chord: np.ndarray) -> np.ndarray:
@@ -394,3 +454,25 @@ class NearestNeighbourField:
         out = slerp(flat, near, t)
         out = torch.where((ang <= r)[:, None], flat, out)
         return restore(out, 1)
+
+    def penalty_residual(self, q: object, *, check: bool = True) -> torch.Tensor:
+        """``relu(angle to the nearest sample − radius)``, ``(...)``: the geodesic angle outside
+        the union of balls.
+
+        The nearest sample is found by the KD-tree on a detached float64 CPU copy (no
+        gradient flows through the choice, which changes where two samples are equally near:
+        a kink); the angle to it is computed in torch. 0 exactly where :meth:`contains` holds
+        (up to its tolerance).
+
+        Arguments, result and differentiability as :meth:`EulerBox.penalty_residual`.
+        """
+        t = _penalty_quats(q, check)
+        flat = t.detach().reshape(-1, 4).to("cpu", torch.float64)
+        _, idx = self._tree.query(flat.numpy(), k=1)
+        near = self.samples[torch.as_tensor(np.asarray(idx) % len(self.samples))]
+        near = near.reshape(t.shape).to(device=t.device, dtype=t.dtype)
+        return geodesic_excess(t, near, math.radians(self.radius_deg))
+
+    def penalty(self, q: object, *, check: bool = True) -> torch.Tensor:
+        """:meth:`penalty_residual` squared, ``(...)``, radians²."""
+        return self.penalty_residual(q, check=check) ** 2
