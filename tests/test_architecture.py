@@ -23,8 +23,7 @@ def _modules() -> dict[str, Path]:
     """Every module of the three roots: dotted name → file."""
     out: dict[str, Path] = {}
     for root, folder in ROOTS.items():
-        files = folder.glob("*.py") if root == "armtrack" else folder.rglob("*.py")
-        for f in files:
+        for f in folder.rglob("*.py"):
             rel = f.relative_to(folder).with_suffix("").parts
             if rel[-1] == "__init__":
                 rel = rel[:-1]
