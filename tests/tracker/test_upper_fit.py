@@ -21,6 +21,7 @@ from armtrack.tracker.fitting.upper_fit import (
     TERM_NAMES,
     UpperFitConfig,
     _Objective,
+    evaluate_upper_body,
     fit_upper_body,
 )
 from armtrack.tracker.fitting.upper_kinematics import (
@@ -185,8 +186,8 @@ def test_gradient_matches_finite_differences(model: JointLimitModel, method: str
     assert torch.allclose(g[0], fd, rtol=1e-3, atol=1e-6 * float(fd.abs().max())), (g[0], fd)
 
 
-def _outside(model: JointLimitModel, q: torch.Tensor) -> torch.Tensor:
-    """``q`` twisted about the upper arm until 15° past the model's boundary."""
+def _outside(model: object, q: torch.Tensor) -> torch.Tensor:
+    """``q`` twisted about the upper arm until 15° past the prior's boundary."""
     for deg in range(5, 180, 5):
         t = quaternion_multiply(
             q, axis_angle_to_quaternion(torch.tensor([math.radians(deg), 0.0, 0.0], dtype=F64))
@@ -253,3 +254,35 @@ def test_bad_inputs(model: JointLimitModel) -> None:
         fit_upper_body(pts, p, SIZES, object(), UpperFitConfig())  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="min < max"):
         UpperFitConfig(elbow_min_deg=10.0, elbow_max_deg=5.0)
+
+
+def test_baseline_prior_and_ranges_only(model: JointLimitModel) -> None:
+    """Any ShoulderPrior serves the fit (here the swing cone); ``shoulder_prior=False`` keeps the
+    elbow and pronation ranges and needs no model."""
+    from armtrack.tracker.fitting.shoulder_prior import fit_shoulder_prior
+
+    p = true_params()
+    rom = SyntheticSubject().sample_valid(3000, torch.Generator().manual_seed(0))
+    cone = fit_shoulder_prior("cone", rom)
+    start = UpperBodyParams(
+        p.thorax_rotvec,
+        p.thorax_translation_mm,
+        torch.stack([_outside(cone, p.shoulder_q[0]), p.shoulder_q[1]]),
+        torch.tensor([-0.5, 0.7], dtype=F64),
+        p.pronation_rad,
+    )
+    pts = cloud(p, n=300)
+    one = UpperFitConfig(max_iter=1)
+    # the cone's own penalty is the objective's shoulder term (weight 1), and the fit runs on it
+    terms = evaluate_upper_body(pts, start[None], SIZES, cone, one)
+    expected = float(cone.penalty(start.shoulder_q).sum())
+    assert expected > 0.0 and math.isclose(float(terms["shoulder"][0]), expected, rel_tol=1e-9)
+    assert fit_upper_body(pts, start, SIZES, cone, one).status[0] in ("converged", "max_iter")
+    ranges = fit_upper_body(
+        pts, start, SIZES, None, UpperFitConfig(max_iter=1, shoulder_prior=False)
+    )
+    assert float(ranges.terms["shoulder"][0]) == 0.0 and float(ranges.terms["elbow"][0]) > 0.0
+    with pytest.raises(InputError, match="shoulder_prior=False"):
+        fit_upper_body(pts, start, SIZES, None, one)
+    with pytest.raises(TypeError, match="ShoulderPrior"):
+        fit_upper_body(pts, start, SIZES, object(), one)  # type: ignore[arg-type]

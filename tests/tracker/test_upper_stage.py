@@ -234,3 +234,35 @@ def test_summary_values_flatten_upper_metrics() -> None:
     assert v["half_turn_rate"] == 0.25 and v["backwards_elbow_rate"] is None
     assert v["mpjpe_mm_mean"] == 9.5 and v["right_twist_deg_median"] == 2.0
     assert v["left_twist_deg_median"] is None and v["thorax_position_mm_median"] is None
+
+
+def test_priors_and_shared_sizes(scene: Path, model: JointLimitModel, run, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    """``prior`` picks the shoulder prior (a baseline fitted on the model's ROM quaternions, or
+    none with the ranges kept); ``sizes_cache`` calibrates once and serves every setting."""
+    from armtrack.errors import InputError
+
+    rom = SyntheticSubject().sample_valid(3000, torch.Generator().manual_seed(0))
+    clouds = run.out_dir / "clouds"
+    cache = tmp_path / "calibrations" / "scene.json"
+    runs = {}
+    for kind in ("box", "none"):
+        cfg = load_upper_run_config(None, [*QUICK, f"prior={kind}", "figures=false"])
+        runs[kind] = track_upper_scene(
+            scene, tmp_path / kind, cfg, model, clouds_dir=clouds, prior_quaternions=rom,
+            sizes_cache=cache,
+        )  # fmt: skip
+        doc = json.loads((tmp_path / kind / "poses.json").read_text())
+        assert doc["prior"] == kind
+        assert all(f["limit_field"] == [None, None] for f in doc["frames"])  # no learned field
+    assert runs["box"].calibration is not None and runs["none"].calibration is None  # read back
+    assert runs["box"].sizes == runs["none"].sizes
+    assert json.loads(cache.read_text())["format"] == "armtrack-shared-sizes"
+    # "none" keeps the elbow and pronation ranges, drops the shoulder term
+    assert all(f["terms"]["shoulder"] == 0.0 for f in json.loads(
+        (tmp_path / "none" / "poses.json").read_text())["frames"])  # fmt: skip
+    with pytest.raises(InputError, match="range-of-motion quaternions"):
+        track_upper_scene(
+            scene, tmp_path / "bad", load_upper_run_config(None, [*QUICK, "prior=cone"]), model,
+            clouds_dir=clouds,
+        )  # fmt: skip
+    assert not (tmp_path / "bad").exists()

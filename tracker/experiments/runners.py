@@ -133,6 +133,15 @@ def _run_track(spec: Mapping[str, Any], out: Path, runs: Path) -> dict[str, Any]
     cfg = load_config(UpperRunConfig, spec["track"]) if upper else track_config(spec["track"])
     model_path = spec.get("limits_model")
     model = None if model_path is None else load_limits_model(_in_runs(model_path, runs))
+    kw: dict[str, Any] = {}
+    if upper:
+        kw["sizes_cache"] = _sizes_cache(spec, cfg, runs)
+        if cfg.prior not in ("given", "none") and model is not None:
+            from armtrack.limits.workflows import trial_quaternions
+
+            # the baselines are fitted on the ROM trials the experiment's model was fitted on
+            subject = _in_runs(model_path, runs).parent / "subject"  # type: ignore[arg-type]
+            kw["prior_quaternions"] = trial_quaternions(model, subject)[0]
     run = (track_upper_scene if upper else track_scene)(
         _in_runs(spec["scene_dir"], runs),
         out,
@@ -141,6 +150,7 @@ def _run_track(spec: Mapping[str, Any], out: Path, runs: Path) -> dict[str, Any]
         frames=spec["frames"],
         clouds_dir=_in_runs(spec["clouds_dir"], runs),
         limits_path=model_path,
+        **kw,
     )
     info = {
         "fit_s": sum(p.fit_time_s for p in run.poses),
@@ -150,6 +160,27 @@ def _run_track(spec: Mapping[str, Any], out: Path, runs: Path) -> dict[str, Any]
     if upper:
         info["calibration_s"] = run.timings_s.get("calibration_s")
     return info
+
+
+def _sizes_cache(spec: Mapping[str, Any], cfg: Any, runs: Path) -> Path:
+    """Where the runs of one scene (its clouds) share their calibrated body sizes:
+    ``RUNS/calibrations/<clouds folder>-<hash of the frames, model and settings>.json``."""
+    import dataclasses
+    import hashlib
+    import json
+
+    from armtrack.config import config_to_dict
+
+    # every setting that shapes the calibration; the per-frame priors' switches do not
+    fit = dataclasses.replace(cfg.track.fit, use_limits=True, shoulder_prior=True)
+    track = config_to_dict(dataclasses.replace(cfg.track, fit=fit))
+    calib = config_to_dict(cfg.calibration)
+    doc = json.dumps(
+        [spec["clouds_dir"], spec.get("limits_model"), spec["frames"], track, calib],
+        sort_keys=True,
+    )
+    tag = hashlib.sha256(doc.encode()).hexdigest()[:10]
+    return runs / "calibrations" / f"{Path(spec['clouds_dir']).name}-{tag}.json"
 
 
 #: What each task kind runs: ``runner(spec, out folder, RUNS folder) -> info``.

@@ -47,6 +47,7 @@ from armtrack.checks import as_float_tensor, check_last_dims
 from armtrack.errors import InputError
 from armtrack.limits.model import JointLimitModel
 from armtrack.limits.rotations import canonical_quaternion
+from armtrack.tracker.fitting.shoulder_prior import ShoulderPrior
 from armtrack.tracker.fitting.upper_body import UpperBodySizes, as_size_tensor
 from armtrack.tracker.fitting.upper_kinematics import (
     N_DOF,
@@ -103,16 +104,23 @@ class UpperFitResult:
         return int(torch.argmin(self.objective))
 
 
-def _check_limits(limits: object, cfg: UpperFitConfig) -> JointLimitModel | None:
-    if not cfg.use_limits:
+def _check_limits(limits: object, cfg: UpperFitConfig) -> ShoulderPrior | None:
+    """The shoulder prior the objective uses (``None`` when its term is off), checked."""
+    if not (cfg.use_limits and cfg.shoulder_prior):
         return None
     if limits is None:
         raise InputError(
             "limits: use_limits=True needs a right-shoulder joint-limit model; pass "
-            "limits=JointLimitModel.load(...) or set use_limits=False"
+            "limits=JointLimitModel.load(...), set shoulder_prior=False (elbow and pronation "
+            "ranges only) or use_limits=False"
         )
     if not isinstance(limits, JointLimitModel):
-        raise TypeError(f"limits: expected a JointLimitModel or None, got {type(limits).__name__}")
+        if callable(getattr(limits, "penalty_residual", None)):
+            return limits  # type: ignore[return-value]  # a baseline prior (shoulder_prior.py)
+        raise TypeError(
+            f"limits: expected a JointLimitModel, a ShoulderPrior or None, got "
+            f"{type(limits).__name__}"
+        )
     if limits.joint != "shoulder":
         raise InputError(
             f"limits: expected a shoulder model, got a {limits.joint!r} model; fit one on shoulder "
@@ -171,7 +179,7 @@ def evaluate_upper_body(
     points_mm: torch.Tensor,
     params: UpperBodyParams,
     sizes: UpperBodySizes | torch.Tensor,
-    limits: JointLimitModel | None,
+    limits: ShoulderPrior | JointLimitModel | None,
     cfg: UpperFitConfig | None = None,
     *,
     viewpoints_mm: torch.Tensor | None = None,
@@ -209,7 +217,7 @@ def fit_upper_body(
     points_mm: torch.Tensor,
     start: UpperBodyParams | torch.Tensor,
     sizes: UpperBodySizes | torch.Tensor,
-    limits: JointLimitModel | None,
+    limits: ShoulderPrior | JointLimitModel | None,
     cfg: UpperFitConfig | None = None,
     *,
     reference_q: torch.Tensor | None = None,
@@ -232,8 +240,9 @@ def fit_upper_body(
             / ``(B, 16)`` (:data:`armtrack.tracker.fitting.upper_kinematics.PARAM_NAMES`) about
             ``reference_q`` (default: the neutral hanging arms).
         sizes: the body sizes (not fitted here).
-        limits: the right-shoulder joint-limit model, serving both arms; ``None`` only with
-            ``cfg.use_limits=False``.
+        limits: the right-shoulder prior serving both arms: a joint-limit model or any
+            :class:`~armtrack.tracker.fitting.shoulder_prior.ShoulderPrior` (the study's
+            baselines); ``None`` only with ``cfg.use_limits=False`` or ``cfg.shoulder_prior=False``.
         cfg: the fit's settings (default :class:`UpperFitConfig`).
         reference_q: ``(2, 4)`` or ``(B, 2, 4)`` the shoulders' reference of a packed start.
         viewpoints_mm: ``(C, 3)`` camera centres; with them the model → data term uses only the

@@ -17,7 +17,7 @@ from pydantic.dataclasses import dataclass as pydantic_dataclass
 from scipy.spatial import cKDTree
 
 from armtrack.config import STRICT
-from armtrack.limits.model import JointLimitModel
+from armtrack.tracker.fitting.shoulder_prior import ShoulderPrior
 from armtrack.tracker.fitting.surface import robust_kernel
 from armtrack.tracker.fitting.upper_distance_kernel import nearest_part_distances
 from armtrack.tracker.fitting.upper_kinematics import (
@@ -61,8 +61,12 @@ class UpperFitConfig:
     visible_cos: float = 0.2
     """With viewpoints given, a sample is used when the cosine between its normal and the
     direction to some camera exceeds this (no occlusion test)."""
+    shoulder_prior: bool = True
+    """With ``use_limits``, the shoulder prior's term on; ``False`` keeps only the elbow and
+    pronation ranges (the prior study's ``none``: no shoulder model needed)."""
     shoulder_weight: float = Field(1.0, ge=0.0)
-    """Weight ``w_s`` of ``model.penalty(q)`` per arm (≈ radians² outside the learned range)."""
+    """Weight ``w_s`` of the shoulder prior's ``penalty(q)`` per arm (≈ radians² outside its
+    range; any :class:`armtrack.tracker.fitting.shoulder_prior.ShoulderPrior`)."""
     elbow_weight: float = Field(10.0, ge=0.0)
     """Weight ``w_e`` of the elbow-range penalty (radians² outside the range), per arm."""
     elbow_min_deg: float = 0.0
@@ -146,12 +150,12 @@ class _Objective:
         self,
         points: torch.Tensor,
         sizes: torch.Tensor,
-        limits: JointLimitModel | None,
+        limits: ShoulderPrior | None,
         cfg: UpperFitConfig,
         viewpoints: torch.Tensor | None,
     ) -> None:
         self.points, self.sizes, self.cfg, self.viewpoints = points, sizes, cfg, viewpoints
-        self.limits = limits if cfg.use_limits else None
+        self.limits = limits if cfg.use_limits and cfg.shoulder_prior else None
         self.use_m2d = cfg.model_to_data_weight > 0 and points.shape[0] > 0
         self.ranges = (
             (math.radians(cfg.elbow_min_deg), math.radians(cfg.elbow_max_deg)),

@@ -45,6 +45,7 @@ from pydantic import Field
 from pydantic.dataclasses import dataclass as pydantic_dataclass
 
 from armtrack.config import STRICT
+from armtrack.limits.model import JointLimitModel
 from armtrack.limits.rotations import (
     axis_angle_to_quaternion,
     matrix_to_quaternion,
@@ -383,9 +384,11 @@ class UpperBodyTracker:
         sizes: the body sizes (fixed while tracking; see
             :mod:`armtrack.tracker.fitting.upper_calibrate`).
         cfg: the tracking settings.
-        limits: the right-shoulder :class:`armtrack.limits.model.JointLimitModel` serving both
-            arms (``None`` only with ``cfg.fit.use_limits=False``; with it, ``limit_field`` is
-            reported either way).
+        limits: the right-shoulder prior serving both arms: a
+            :class:`armtrack.limits.model.JointLimitModel` or a baseline
+            :class:`~armtrack.tracker.fitting.shoulder_prior.ShoulderPrior` (``None`` only with
+            ``cfg.fit.use_limits=False`` or ``cfg.fit.shoulder_prior=False``); ``limit_field``
+            is reported for a learned model (NaN otherwise), with or without ``use_limits``.
         viewpoints_mm: ``(C, 3)`` camera centres (the search's facing, the model → data term).
     """
 
@@ -398,10 +401,10 @@ class UpperBodyTracker:
         viewpoints_mm: np.ndarray | None = None,
     ) -> None:
         self.cfg = UpperTrackConfig() if cfg is None else cfg
-        if self.cfg.fit.use_limits and limits is None:
+        if self.cfg.fit.use_limits and self.cfg.fit.shoulder_prior and limits is None:
             raise ValueError(
                 "use_limits=True needs a right-shoulder joint-limit model (limits=...); "
-                "pass one or set fit.use_limits=False"
+                "pass one, set fit.shoulder_prior=False or fit.use_limits=False"
             )
         self.sizes = as_size_tensor(sizes).detach()
         self.limits = limits
@@ -507,7 +510,7 @@ class UpperBodyTracker:
         with torch.no_grad():
             pose = forward_upper_body(params, self.sizes)
         field = (nan, nan)
-        if self.limits is not None:
+        if isinstance(self.limits, JointLimitModel):  # the learned field (baselines have none)
             with torch.no_grad():
                 field = tuple(float(v) for v in self.limits.field(params.shoulder_q))  # type: ignore[assignment]
         terms = {} if res is None else {k: float(v[0]) for k, v in res.terms.items()}

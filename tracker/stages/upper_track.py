@@ -26,7 +26,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from pydantic.dataclasses import dataclass as pydantic_dataclass
@@ -38,6 +38,7 @@ from armtrack.tracker.fitting.upper_track import UpperTrackConfig
 from armtrack.tracker.sensing.segment import SegmentConfig
 from armtrack.tracker.sensing.stereo_config import StereoConfig
 from armtrack.tracker.stages._folders import check_image_sizes, scene_rig, select_frames, staged
+from armtrack.tracker.stages.upper_priors import run_prior, shared_sizes
 
 __all__ = [
     "UPPER_POSES_FORMAT",
@@ -67,6 +68,12 @@ class UpperRunConfig:
     """Stereo matching and cloud filtering."""
     segment: SegmentConfig = dataclasses.field(default_factory=SegmentConfig)
     """Background removal."""
+    prior: Literal["given", "none", "box", "cone", "nn", "paper"] = "given"
+    """The shoulder prior (with ``track.fit.use_limits``): ``given``, the joint-limit model
+    passed (``--limits``); ``none``, no shoulder prior but the elbow and pronation ranges;
+    ``box`` / ``cone`` / ``nn`` / ``paper``, the baselines and the seed paper's field of
+    :mod:`armtrack.tracker.fitting.shoulder_prior`, fitted on the range-of-motion quaternions
+    the given model was fitted on (a batch's ``limits:`` subject provides them)."""
     cache_clouds: bool = True
     """Keep the body clouds as ``OUT/clouds/*.ply`` and reuse them on a re-run."""
     figures: bool = True
@@ -273,6 +280,8 @@ def track_upper_scene(
     sizes: Any | None = None,
     limits_path: str | None = None,
     on_frame: Callable[[Any], None] | None = None,
+    prior_quaternions: Any | None = None,
+    sizes_cache: str | Path | None = None,
 ) -> UpperTrackRun:
     """Track the upper body in a scene folder (module docstring).
 
@@ -285,10 +294,16 @@ def track_upper_scene(
         sizes: body sizes to use instead of calibrating (an :class:`UpperBodySizes`).
         limits_path: recorded in ``poses.json``.
         on_frame: called with each tracked frame's pose (progress bars).
+        prior_quaternions: ``(n, 4)`` the range-of-motion quaternions of ``limits`` (right-arm
+            convention), needed by the baseline priors of ``cfg.prior``.
+        sizes_cache: a JSON file shared by the runs of one scene (a batch): the first run
+            calibrates (with ``limits``, priors on, whatever its own setting) and writes it, the
+            others read it, so settings differ only in the per-frame prior.
 
     Raises:
         InputError: no calibration or images, images of the wrong size, a limits model of the
-            wrong joint or side, no frames, a missing cloud.
+            wrong joint or side, no frames, a missing cloud, a baseline prior without
+            ``prior_quaternions``.
     """
     import torch
 
@@ -303,7 +318,7 @@ def track_upper_scene(
 
     cfg = load_upper_run_config() if cfg is None else cfg
     use_limits = cfg.track.fit.use_limits
-    if use_limits and limits is None:
+    if use_limits and limits is None and cfg.prior != "none":
         raise InputError(
             "the upper-body fit with limits needs a right-shoulder model: pass --limits "
             "MODEL.json (armtrack limits fit) or --no-limits"
@@ -312,6 +327,7 @@ def track_upper_scene(
         # a right-shoulder model in the ISB thorax frame; it serves both arms (the left arm is
         # mirrored into the right-arm convention)
         check_limits_model(limits, limits_path or "the limits model")
+    run_cfg, prior = run_prior(cfg, limits, prior_quaternions)
     sd = SceneDir(scene_dir)
     rig, available, cams = scene_rig(sd)
     todo = select_frames(frames, available)
@@ -349,6 +365,8 @@ def track_upper_scene(
         t0 = time.perf_counter()
         if sizes is not None:
             body_sizes = sizes
+        elif cfg.calibration.enabled and sizes_cache is not None:
+            body_sizes, calib = shared_sizes(Path(sizes_cache), clouds, cfg, limits, viewpoints)
         elif cfg.calibration.enabled:
             calib = calibrate_sizes(
                 clouds, cfg.track, cfg.calibration, limits, viewpoints_mm=viewpoints
@@ -360,7 +378,7 @@ def track_upper_scene(
         timings["calibration_s"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         poses = track_upper_clouds(
-            clouds, body_sizes, cfg.track, limits, viewpoints_mm=viewpoints, on_frame=on_frame
+            clouds, body_sizes, run_cfg.track, prior, viewpoints_mm=viewpoints, on_frame=on_frame
         )
         timings["track_s"] = time.perf_counter() - t0
         n = max(len(poses), 1)
@@ -378,6 +396,7 @@ def track_upper_scene(
                 true_sizes=measures,
             )
             metrics["use_limits"] = use_limits
+            metrics["prior"] = cfg.prior if use_limits else "off"
             metrics["timings"] = dict(timings)
         save_config(cfg, out / "track_config.yaml")
         write_json(
@@ -404,6 +423,7 @@ def track_upper_scene(
                 "scene": str(sd.root),
                 "limits_model": limits_path,
                 "use_limits": use_limits,
+                "prior": cfg.prior if use_limits else "off",
                 "sizes": config_to_dict(body_sizes),
                 "timings_s": timings,
                 "frames": [p.to_dict() for p in poses],
