@@ -171,3 +171,16 @@ def test_working_volume(rig) -> None:
     cfg = SegmentConfig()
     pts = np.array([[200.0, 200.0, -150.0], [200.0, 200.0, 5000.0], [200.0, -4000.0, -150.0]])
     assert working_volume(pts, rig, cfg).tolist() == [True, False, False]
+
+
+@pytest.mark.parametrize("noise_mm", [5.0, 60.0])
+def test_fast_paths_match_the_exact_search(rig, noise_mm: float) -> None:
+    """The RANSAC draw (``plane_sample``) and the voxel-grid DBSCAN (``cluster_voxel_mm``) keep
+    what the exhaustive versions keep, up to a few points at the body's edge."""
+    rng = np.random.default_rng(3)
+    pts = np.concatenate([_body(rng), _background(rng, noise_mm)])
+    exact = remove_background(pts, rig, SegmentConfig(plane_sample=0, cluster_voxel_mm=0.0))
+    fast = remove_background(pts, rig, SegmentConfig())
+    assert SegmentConfig().plane_sample > 0 and SegmentConfig().cluster_voxel_mm > 0
+    assert float((exact.kept != fast.kept).mean()) < 0.005, (exact.counts, fast.counts)
+    assert [p.kind for p in exact.planes if p.removed] == [p.kind for p in fast.planes if p.removed]

@@ -77,6 +77,11 @@ class SegmentConfig:
     """RANSAC inlier distance of a plane."""
     plane_iterations: Annotated[int, Field(ge=1)] = 500
     """RANSAC iterations per plane."""
+    plane_sample: Annotated[int, Field(ge=0)] = 1000
+    """RANSAC scores its hypotheses on a seeded draw of at most this many of the searched points
+    (0: all of them); the winner's inliers are then found among all. A draw of 1,000 holds
+    fewer than 20 of a plane's points (of the 5% a removed plane must hold) with a probability
+    below 1e-10, and the hypotheses cost a sixteenth of the time on a 16,000-point cloud."""
     max_planes: Annotated[int, Field(ge=0)] = 8
     """Most planes searched (removed or rejected)."""
     min_plane_share: Annotated[float, Field(ge=0.0, le=1.0)] = 0.05
@@ -97,6 +102,11 @@ class SegmentConfig:
     """DBSCAN neighbourhood radius."""
     cluster_min_points: Annotated[int, Field(ge=1)] = 5
     """DBSCAN: neighbours that make a core point."""
+    cluster_voxel_mm: NonNeg = 20.0
+    """DBSCAN runs on the centroids of a voxel grid of this size, each point taking its voxel's
+    label (0: on every point). DBSCAN's cost grows with the points times their neighbours, and
+    a body's stereo cloud holds several points per 20 mm cell, while ``cluster_eps_mm`` (50)
+    stays well above the cell."""
     centre_radius_mm: Pos = 900.0
     """A kept cluster has a point within this distance of the volume's centre."""
     min_cluster_share: Annotated[float, Field(ge=0.0, le=1.0)] = 0.05
@@ -220,17 +230,27 @@ def _check_points(points_mm: object) -> np.ndarray:
 
 
 def _ransac_plane(
-    pts: np.ndarray, threshold: float, iterations: int, rng: np.random.Generator
+    pts: np.ndarray,
+    threshold: float,
+    iterations: int,
+    rng: np.random.Generator,
+    sample: int = 0,
 ) -> tuple[np.ndarray, float, np.ndarray] | None:
     """The plane with the most inliers among ``iterations`` random 3-point samples, refit to them.
 
     Single-threaded and driven by ``rng`` (open3d's ``segment_plane`` is parallel and not
-    reproducible run to run); the refit is the least-squares plane of the inliers, whose inliers
-    are then recounted. Returns ``(unit normal, offset, inlier indices)`` or ``None`` (no plane).
+    reproducible run to run); the hypotheses are drawn from and scored on at most ``sample``
+    points (0: all), the winner's inliers are found among all points, and the refit is the
+    least-squares plane of those, whose inliers are then recounted. Returns ``(unit normal,
+    offset, inlier indices)`` or ``None`` (no plane).
     """
     n = len(pts)
     if n < 3:
         return None
+    every = pts
+    if 0 < sample < n:
+        pts = pts[np.sort(rng.choice(n, sample, replace=False))]
+        n = sample
     best_count, best = -1, None
     for chunk in range(0, iterations, 128):
         k = min(128, iterations - chunk)
@@ -249,6 +269,7 @@ def _ransac_plane(
             best_count, best = int(counts[i]), (nrm[i], float(off[i]))
     if best is None:
         return None
+    pts = every
     inl = np.flatnonzero(np.abs(pts @ best[0] + best[1]) <= threshold)
     if len(inl) >= 3:
         mean = pts[inl].mean(0)
@@ -285,6 +306,24 @@ def _judge_plane(
     if d_centre < cfg.min_plane_offset_mm or not np.all(d_cams > 0):
         return "near"
     return kind
+
+
+def _dbscan(pts: np.ndarray, cfg: SegmentConfig) -> np.ndarray:
+    """open3d's DBSCAN labels ``(N,)`` (-1 noise) of ``pts (N, 3)``, on the centroids of a
+    ``cluster_voxel_mm`` grid (each point takes its voxel's label) unless that is 0."""
+    if cfg.cluster_voxel_mm > 0:
+        cell = np.floor(pts / cfg.cluster_voxel_mm).astype(np.int64)
+        cell -= cell.min(axis=0)
+        key = np.ravel_multi_index(tuple(cell.T), tuple(cell.max(axis=0) + 1))
+        _, voxel, count = np.unique(key, return_inverse=True, return_counts=True)
+        centroids = np.zeros((len(count), 3))
+        np.add.at(centroids, voxel, pts)
+        centroids /= count[:, None]
+    else:
+        voxel, centroids = np.arange(len(pts)), pts
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(centroids))
+    lab = np.asarray(pc.cluster_dbscan(cfg.cluster_eps_mm, cfg.cluster_min_points), np.int64)
+    return lab[voxel]
 
 
 def remove_background(
@@ -336,7 +375,9 @@ def remove_background(
             cand = np.flatnonzero(search)
             if len(cand) < max(cfg.min_plane_points, 3):
                 break
-            fit = _ransac_plane(sub[cand], cfg.plane_distance_mm, cfg.plane_iterations, rng)
+            fit = _ransac_plane(
+                sub[cand], cfg.plane_distance_mm, cfg.plane_iterations, rng, cfg.plane_sample
+            )
             if fit is None:
                 break
             normal, offset, inl = fit
@@ -360,8 +401,7 @@ def remove_background(
         idx = idx[live]
 
     if cfg.clusters and len(idx):
-        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts[idx]))
-        lab = np.asarray(pc.cluster_dbscan(cfg.cluster_eps_mm, cfg.cluster_min_points), np.int64)
+        lab = _dbscan(pts[idx], cfg)
         labels[idx] = lab
         noise = lab < 0
         counts["cluster_noise"] = int(noise.sum())
