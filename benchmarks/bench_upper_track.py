@@ -3,7 +3,8 @@
 On a rendered upper-body scene (default: frames 0-15 of ``sample_scenes/upper_reach``, rendered
 into ``results/scenes/upper_reach`` when missing), per frame-set: PNG decoding, stereo (rectify,
 match, fuse, filter), background removal, and the fit (warm-started; the first frame's search
-and the size calibration are timed apart). The fit runs with the priors on and off on the same
+and the size calibration are timed apart). Then the whole pipeline on the clock, with the clouds
+made in the tracker's process and by a worker process alongside the fit (``CloudPipeline``). The fit runs with the priors on and off on the same
 body clouds and sizes, in interleaved rounds (best of ``--repeat``), so the priors' cost is a
 ratio measured in one run. Prints a table and writes JSON (``--out``).
 
@@ -129,6 +130,23 @@ def main() -> None:
     per_set = {k: float(np.median(v)) for k, v in secs.items()}
     fit_s = runs["limits"]["warm_fit_s_mean"]
     e2e = per_set["decode"] + per_set["stereo"] + per_set["segment"] + fit_s
+    # the whole pipeline on the clock: images -> clouds -> fits, the clouds made in this process
+    # one after the other (0) or by a worker process while the tracker fits (1)
+    from armtrack.tracker.fitting.upper_track import UpperBodyTracker
+    from armtrack.tracker.stages.body_clouds import CloudPipeline
+
+    wall: dict[str, float] = {}
+    for workers in (0, 1):
+        pipe = CloudPipeline(sd, rig, cfg, None, None, workers=workers)
+        tracker = UpperBodyTracker(calib.sizes, cfg.track, model, viewpoints_mm=view)
+        t0 = time.perf_counter()
+        pipe.start(frames)
+        try:
+            for f, pts in pipe:
+                tracker.step(f, pts)
+        finally:
+            pipe.close()
+        wall[f"workers_{workers}"] = len(frames) / (time.perf_counter() - t0)
     doc = {
         "scene": str(scene),
         "frames": len(frames),
@@ -139,6 +157,7 @@ def main() -> None:
         "runs": runs,
         "prior_cost": runs["limits"]["warm_fit_s_mean"] / runs["no_limits"]["warm_fit_s_mean"] - 1,
         "end_to_end_fps": 1.0 / e2e,
+        "end_to_end_fps_measured": wall,
     }
     print(f"{scene.name}, {len(frames)} frames, {args.threads} thread(s), cpus {_cpus()}")
     print("stage                       seconds")
@@ -153,7 +172,13 @@ def main() -> None:
         )
     print(f"priors' cost: {100 * doc['prior_cost']:+.1f}% of the warm fit time")
     print(
-        f"end to end (decode + stereo + background + warm fit): {doc['end_to_end_fps']:.2f} frame-sets/s"
+        f"end to end (decode + stereo + background + warm fit, stage medians summed): "
+        f"{doc['end_to_end_fps']:.2f} frame-sets/s"
+    )
+    print(
+        f"end to end on the clock ({len(frames)} frames incl. the first frame's search): "
+        f"{wall['workers_0']:.2f} frame-sets/s in one process, {wall['workers_1']:.2f} with the "
+        f"clouds made by a worker process ({wall['workers_1'] / wall['workers_0']:.2f}x)"
     )
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -266,3 +266,25 @@ def test_priors_and_shared_sizes(scene: Path, model: JointLimitModel, run, tmp_p
             clouds_dir=clouds,
         )  # fmt: skip
     assert not (tmp_path / "bad").exists()
+
+
+def test_cloud_pipeline_worker_process_gives_the_same_clouds(scene: Path) -> None:
+    """Clouds made by the worker process equal those made in-process, in frame order."""
+    from armtrack.tracker.stages.body_clouds import CloudPipeline, body_clouds
+    from armtrack.tracker.synthetic.scene_dir import SceneDir
+
+    sd = SceneDir(scene)
+    cfg = load_upper_run_config()
+    ref, _ = body_clouds(sd, sd.rig(), FRAMES, cfg)
+    pipe = CloudPipeline(sd, sd.rig(), cfg, None, None, workers=1)
+    try:
+        pipe.start(FRAMES[:1])
+        first = pipe.take(1)
+        pipe.start(FRAMES[1:])
+        got = first + list(pipe)
+    finally:
+        pipe.close()
+    assert [f for f, _ in got] == FRAMES
+    for (_, a), (_, b) in zip(got, ref, strict=True):
+        assert np.array_equal(a, b)
+    assert pipe.secs["stereo_s"] > 0

@@ -7,6 +7,7 @@ folder (relative paths in a spec are taken from it), and returns the ``info`` of
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable, Mapping
 from pathlib import Path
@@ -131,6 +132,8 @@ def _run_track(spec: Mapping[str, Any], out: Path, runs: Path) -> dict[str, Any]
 
     upper = spec.get("body") == "upper"
     cfg = load_config(UpperRunConfig, spec["track"]) if upper else track_config(spec["track"])
+    if upper:  # the batch's workers fill the cores already: no cloud worker of its own
+        cfg = dataclasses.replace(cfg, cloud_workers=0)
     model_path = spec.get("limits_model")
     model = None if model_path is None else load_limits_model(_in_runs(model_path, runs))
     kw: dict[str, Any] = {}

@@ -7,8 +7,10 @@
    background removed (:func:`armtrack.tracker.sensing.segment.remove_background`); the body
    clouds are cached as ``OUT/clouds/<frame:06d>.ply`` and read back on a re-run;
 2. **sizes**: :func:`armtrack.tracker.fitting.upper_calibrate.calibrate_sizes` on the first
-   frames (or the sizes given);
-3. **tracking**: :func:`armtrack.tracker.fitting.upper_track.track_upper_clouds`;
+   frames (or the sizes given, or a batch's shared sizes);
+3. **tracking**: :func:`armtrack.tracker.fitting.upper_track.track_upper_clouds`, while a
+   worker process makes the later frames' clouds on a second core
+   (:class:`armtrack.tracker.stages.body_clouds.CloudPipeline`, ``cloud_workers``);
 4. **scoring** (only now, and only when the folder has ``truth.json``):
    :func:`armtrack.tracker.fitting.upper_metrics.upper_body_metrics`.
 
@@ -21,6 +23,7 @@ succeeded): ``poses.json``, ``sizes.json``, ``metrics.json`` (with truth),
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import logging
 import time
 from collections.abc import Callable, Sequence
@@ -38,6 +41,7 @@ from armtrack.tracker.fitting.upper_track import UpperTrackConfig
 from armtrack.tracker.sensing.segment import SegmentConfig
 from armtrack.tracker.sensing.stereo_config import StereoConfig
 from armtrack.tracker.stages._folders import check_image_sizes, scene_rig, select_frames, staged
+from armtrack.tracker.stages.body_clouds import CloudPipeline, body_clouds, write_points
 from armtrack.tracker.stages.upper_priors import run_prior, shared_sizes
 
 __all__ = [
@@ -76,6 +80,10 @@ class UpperRunConfig:
     the given model was fitted on (a batch's ``limits:`` subject provides them)."""
     cache_clouds: bool = True
     """Keep the body clouds as ``OUT/clouds/*.ply`` and reuse them on a re-run."""
+    cloud_workers: Literal[0, 1] = 1
+    """1: a worker process makes the clouds while the tracker fits (two cores: the
+    end-to-end rate); 0: in the tracker's process, one after the other (a batch, whose workers
+    already fill the cores, sets 0)."""
     figures: bool = True
     """Write ``overlay.png`` (the fit over one camera's images of a few frames)."""
     figure_frames: tuple[int, ...] = ()
@@ -108,81 +116,6 @@ class UpperTrackRun:
     metrics: dict[str, Any] | None
     out_dir: Path
     timings_s: dict[str, float]
-
-
-def _frame_rig(rig: Any, sd: Any, frame: int) -> Any | None:
-    """The rig restricted to the pairs whose images exist for ``frame`` (``None``: no pair)."""
-    from armtrack.tracker.sensing.cameras import Rig
-
-    pairs = tuple(
-        (a, b)
-        for a, b in rig.pairs
-        if sd.image_path(a, frame).is_file() and sd.image_path(b, frame).is_file()
-    )
-    if not pairs:
-        return None
-    if pairs == tuple(rig.pairs):
-        return rig
-    used = {c for p in pairs for c in p}
-    return Rig(tuple(c for c in rig.cameras if c.name in used), pairs)
-
-
-def body_clouds(
-    sd: Any,
-    rig: Any,
-    frames: Sequence[int],
-    cfg: UpperRunConfig,
-    *,
-    cache_dir: Path | None = None,
-    write_dir: Path | None = None,
-    on_frame: Callable[[int], Any] | None = None,
-) -> tuple[list[tuple[int, np.ndarray]], dict[str, float]]:
-    """Background-removed world clouds ``(frame, (N, 3) mm)`` of ``frames`` (module docstring,
-    step 1): read from ``cache_dir/<frame:06d>.ply`` when there, else computed (and written to
-    ``write_dir`` when given). Returns the clouds and the seconds spent per step."""
-    from armtrack.tracker.sensing.pointcloud import frame_point_cloud, read_ply
-    from armtrack.tracker.sensing.segment import remove_background
-
-    out: list[tuple[int, np.ndarray]] = []
-    secs = {"stereo_s": 0.0, "segment_s": 0.0}
-    for f in frames:
-        name = f"{f:06d}.ply"
-        if cache_dir is not None and (cache_dir / name).is_file():
-            out.append((f, read_ply(str(cache_dir / name))[0]))
-        else:
-            frig = _frame_rig(rig, sd, f)
-            if frig is None:
-                log.warning("frame %d: no stereo pair has both images; no data", f)
-                pts = np.zeros((0, 3))
-            else:
-                if frig is not rig:
-                    log.warning("frame %d: tracked with pairs %s only", f, list(frig.pairs))
-                t0 = time.perf_counter()
-                cams = sorted({c for p in frig.pairs for c in p})
-                try:
-                    cloud = frame_point_cloud(sd.read_images(f, cams), frig, cfg.stereo)
-                except ValueError as err:
-                    raise InputError(f"{sd.root}: frame {f}: {err}") from None
-                t1 = time.perf_counter()
-                seg = remove_background(cloud.points, frig, cfg.segment)
-                pts = np.asarray(cloud.points)[seg.kept]
-                secs["stereo_s"] += t1 - t0
-                secs["segment_s"] += time.perf_counter() - t1
-            if write_dir is not None:
-                _write_points(write_dir / name, pts)
-            out.append((f, pts))
-        if on_frame is not None:
-            on_frame(f)
-    return out, secs
-
-
-def _write_points(path: Path, pts: np.ndarray) -> None:
-    """A body cloud ``(N, 3)`` mm as a PLY (float32 positions, as stereo makes them)."""
-    from armtrack.tracker.sensing.pointcloud import FusedCloud, write_ply
-
-    p = np.asarray(pts, dtype=np.float32).reshape(-1, 3)
-    z = np.zeros_like(p)
-    write_ply(FusedCloud(p, z, np.zeros(p.shape, np.uint8), {}), str(path))
 
 
 def truth_track(sd: Any, frames: Sequence[int]) -> tuple[Any, dict[str, float] | None]:
@@ -353,38 +286,59 @@ def track_upper_scene(
         if cfg.cache_clouds and clouds_dir is None:
             write_dir = out / "clouds"
             write_dir.mkdir(parents=True, exist_ok=True)
-        t0 = time.perf_counter()
-        clouds, secs = body_clouds(sd, rig, todo, cfg, cache_dir=cache, write_dir=write_dir)
+        # clouds for the calibration first, then the rest made by a worker process while the
+        # tracker fits: the end-to-end rate counts the first ones' time in full
+        pipe = CloudPipeline(sd, rig, cfg, cache, write_dir, workers=cfg.cloud_workers)
+        try:
+            t0 = time.perf_counter()
+            calibrating = cfg.calibration.enabled and sizes is None
+            n_first = cfg.calibration.frames * cfg.calibration.stride if calibrating else 0
+            pipe.start(todo[:n_first], here=True)  # while the worker starts
+            clouds = pipe.take(n_first)
+            timings["calibration_clouds_s"] = time.perf_counter() - t0
+            calib = None
+            t1 = time.perf_counter()
+            if sizes is not None:
+                body_sizes = sizes
+            elif cfg.calibration.enabled and sizes_cache is not None:
+                body_sizes, calib = shared_sizes(Path(sizes_cache), clouds, cfg, limits, viewpoints)
+            elif cfg.calibration.enabled:
+                calib = calibrate_sizes(
+                    clouds, cfg.track, cfg.calibration, limits, viewpoints_mm=viewpoints
+                )
+                body_sizes = calib.sizes
+            else:
+                prior = anthropometric_prior(cfg.calibration.stature_mm)
+                body_sizes = sizes_from_tensor(torch.as_tensor(prior.mean))
+            timings["calibration_s"] = time.perf_counter() - t1
+            t1 = time.perf_counter()
+            pipe.start(todo[n_first:])
+            tracked_clouds: list[tuple[int, np.ndarray]] = []
+
+            def feed() -> Any:
+                for item in itertools.chain(clouds, pipe):  # lazily: each as it comes
+                    tracked_clouds.append(item)
+                    yield item
+
+            poses = track_upper_clouds(
+                feed(), body_sizes, run_cfg.track, prior, viewpoints_mm=viewpoints,
+                on_frame=on_frame,
+            )  # fmt: skip
+            timings["track_s"] = time.perf_counter() - t1  # the other clouds made alongside
+        finally:
+            pipe.close()
+        timings.update(pipe.secs)
+        clouds = tracked_clouds
         if write_dir is not None and cache is not None and cache != write_dir:
             for f, pts in clouds:  # cached frames are carried into the new folder
                 if not (write_dir / f"{f:06d}.ply").is_file():
-                    _write_points(write_dir / f"{f:06d}.ply", pts)
-        timings.update(secs)
-        timings["clouds_s"] = time.perf_counter() - t0
-        calib = None
-        t0 = time.perf_counter()
-        if sizes is not None:
-            body_sizes = sizes
-        elif cfg.calibration.enabled and sizes_cache is not None:
-            body_sizes, calib = shared_sizes(Path(sizes_cache), clouds, cfg, limits, viewpoints)
-        elif cfg.calibration.enabled:
-            calib = calibrate_sizes(
-                clouds, cfg.track, cfg.calibration, limits, viewpoints_mm=viewpoints
-            )
-            body_sizes = calib.sizes
-        else:
-            prior = anthropometric_prior(cfg.calibration.stature_mm)
-            body_sizes = sizes_from_tensor(torch.as_tensor(prior.mean))
-        timings["calibration_s"] = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        poses = track_upper_clouds(
-            clouds, body_sizes, run_cfg.track, prior, viewpoints_mm=viewpoints, on_frame=on_frame
-        )
-        timings["track_s"] = time.perf_counter() - t0
+                    write_points(write_dir / f"{f:06d}.ply", pts)
         n = max(len(poses), 1)
         timings["fit_fps"] = n / max(sum(p.fit_time_s for p in poses), 1e-9)
-        per_set = (timings["stereo_s"] + timings["segment_s"] + timings["track_s"]) / n
-        timings["end_to_end_fps"] = 1.0 / max(per_set, 1e-9)
+        # frame-sets per second of wall time, calibration left out: the calibration frames'
+        # clouds in full, then the tracking phase (the other clouds made alongside the fit)
+        wall = timings["calibration_clouds_s"] + timings["track_s"]
+        timings["end_to_end_fps"] = n / max(wall, 1e-9)
         metrics = None
         if sd.truth_json.is_file():  # scoring only: nothing above has read the truth
             truth, measures = truth_track(sd, [p.frame for p in poses])
