@@ -2,7 +2,8 @@
 """Experiment files: many tracking runs described by one YAML file (``armtrack batch``).
 
 An experiment names the scenes (a list, and/or a generator: motions × rigs × noise levels ×
-seeds), the settings to compare (a list of named override sets and/or a grid of dotted keys of
+seeds, and scene families of controlled difficulty, :mod:`armtrack.tracker.experiments.suite`),
+the settings to compare (a list of named override sets and/or a grid of dotted keys of
 :class:`armtrack.tracker.fitting.sequence.TrackConfig`) and the joint-limit model (a model file, or a synthetic
 subject to fit one from). :func:`plan_experiment` validates all of it *before anything runs* —
 every scene file loads, every scene folder has its calibration and images, every resolved track
@@ -52,6 +53,7 @@ from pydantic.dataclasses import dataclass as pydantic_dataclass
 
 from armtrack.config import STRICT, ConfigError, config_to_dict, load_config
 from armtrack.resources import package_dirs, resolve_path
+from armtrack.tracker.experiments.suite import TAG_PREFIX, SuiteFamily, suite_entries
 from armtrack.tracker.synthetic.frame_range import parse_frame_range
 
 __all__ = [
@@ -142,7 +144,7 @@ class SceneSource:
 
 @pydantic_dataclass(config=STRICT)
 class SceneGrid:
-    """Scenes generated as the product motions × rigs × noise levels × seeds."""
+    """Scenes generated as the product motions × rigs × noise levels × seeds, and a suite."""
 
     motions: list[str] = dataclasses.field(default_factory=list)
     """Scene files whose motions (and everything else) are the starting point."""
@@ -156,6 +158,10 @@ class SceneGrid:
     """Overrides applied to every generated scene (e.g. ``n_frames: 20``)."""
     frames: str | None = None
     """Frames ``A:B`` of every generated scene; default: the experiment's ``frames``."""
+    suite: list[SuiteFamily] = dataclasses.field(default_factory=list)
+    """Upper-body scene families (:mod:`armtrack.tracker.experiments.suite`), each a grid of its
+    parameters × its seeds; ``set`` and ``frames`` apply to them, ``rigs``, ``noise_sigma`` and
+    ``seeds`` do not (the families choose their own)."""
 
 
 @pydantic_dataclass(config=STRICT)
@@ -202,8 +208,13 @@ class ExperimentConfig:
 
     @model_validator(mode="after")
     def _nonempty(self) -> ExperimentConfig:
-        if not self.scenes and (self.generate is None or not self.generate.motions):
-            raise ValueError("no scene: list 'scenes' or give 'generate.motions'")
+        g = self.generate
+        if not self.scenes and (g is None or not (g.motions or g.suite)):
+            raise ValueError(
+                "no scene: list 'scenes' or give 'generate.motions' or 'generate.suite'"
+            )
+        if g is not None and g.suite and self.body != "upper":
+            raise ValueError("generate.suite makes upper-body scenes: add 'body: upper'")
         if not self.settings and not self.grid:
             raise ValueError("no setting: give 'settings' (a list) or a 'grid' of overrides")
         for key, values in self.grid.items():
@@ -221,7 +232,8 @@ class Task:
     """One unit of work: its kind, its folder, the tasks it needs and its JSON-able inputs.
 
     ``out`` is relative to the RUNS folder; ``label`` holds the columns of its summary row
-    (scene, motion, rig, noise, seed, setting and the override values) for ``track`` tasks.
+    (scene, motion, rig, noise, seed, setting, the override values and a suite scene's
+    ``suite.*`` tags) for ``track`` tasks.
     """
 
     kind: Literal["limits", "render", "clouds", "track"]
@@ -355,12 +367,17 @@ class _SceneEntry:
     frames: list[int]
     render: Task | None
     cameras: tuple[str, ...]
+    tags: dict[str, Any] = dataclasses.field(default_factory=dict)  # suite scenes' summary columns
 
 
 def _scene_entries(exp: ExperimentConfig, source: Path | None) -> list[_SceneEntry]:
     from armtrack.tracker.synthetic.scene import load_scene
     from armtrack.tracker.synthetic.scene_dir import SceneDir, SceneDirError
-    from armtrack.tracker.synthetic.upper_scene import is_upper_scene_file, load_upper_scene
+    from armtrack.tracker.synthetic.upper_scene import (
+        is_upper_scene_file,
+        load_upper_scene,
+        upper_scene_from_mapping,
+    )
 
     entries: list[_SceneEntry] = []
     code = code_version()
@@ -372,6 +389,16 @@ def _scene_entries(exp: ExperimentConfig, source: Path | None) -> list[_SceneEnt
             scene = load(path, overrides, strict=True)
         except ConfigError as err:
             raise ConfigError(f"{where}: {err}") from None
+        add(scene, where, label, frames)
+
+    def add(
+        scene: Any,
+        where: str,
+        label: str | None,
+        frames: str | None,
+        motion: str | None = None,
+        tags: Mapping[str, Any] | None = None,
+    ) -> None:
         cfg = scene.config
         try:
             fr = list(parse_frame_range(frames or exp.frames, cfg.n_frames, clip=frames is None))
@@ -390,7 +417,7 @@ def _scene_entries(exp: ExperimentConfig, source: Path | None) -> list[_SceneEnt
         entries.append(
             _SceneEntry(
                 label=name,
-                motion=cfg.name,
+                motion=motion or cfg.name,
                 rig=Path(scene.rig_path).stem,
                 noise_sigma=cfg.noise_sigma,
                 seed=cfg.seed,
@@ -399,6 +426,7 @@ def _scene_entries(exp: ExperimentConfig, source: Path | None) -> list[_SceneEnt
                 frames=fr,
                 render=task,
                 cameras=scene.rig.names,
+                tags={f"{TAG_PREFIX}{k}": v for k, v in (tags or {}).items()},
             )
         )
 
@@ -475,6 +503,13 @@ def _scene_entries(exp: ExperimentConfig, source: Path | None) -> list[_SceneEnt
                 if len(seeds) > 1:
                     suffix.append(f"s{sd_}")
             from_file(m, over, "_".join([_scene_name(m), *suffix]), g.frames)
+    for name, mapping, tags in suite_entries(g.suite) if g is not None else ():
+        where = f"generate.suite: scene {name}"
+        try:
+            scene = upper_scene_from_mapping(mapping, _as_overrides(g.set if g else {}))
+        except ConfigError as err:
+            raise ConfigError(f"{where}: {err}") from None
+        add(scene, where, name, g.frames if g else None, tags["family"], tags)
     labels = [e.label for e in entries]
     dup = sorted({n for n in labels if labels.count(n) > 1})
     if dup:
@@ -562,6 +597,7 @@ def plan_experiment(exp: ExperimentConfig, source: str | Path | None = None) -> 
         tasks.append(limits_task)
     tasks.extend(e.render for e in scenes if e.render is not None)
     override_keys = sorted({k for _, s in settings for k in s})
+    override_keys += list(dict.fromkeys(k for e in scenes for k in e.tags))  # the suite's tags
     clouds: dict[str, Task] = {}
     runs: list[Task] = []
     # each setting resolved once (the same for every scene): name, overrides, config, stereo, prior
@@ -627,6 +663,7 @@ def plan_experiment(exp: ExperimentConfig, source: str | Path | None = None) -> 
                 "seed": e.seed,
                 "setting": name or "base",
                 **{k: over.get(k, _get_dotted(track, k)) for k in override_keys},
+                **e.tags,
             }
             runs.append(
                 Task(
