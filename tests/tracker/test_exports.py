@@ -1,5 +1,5 @@
-"""Exports of upper-body poses: each format read back by the project's readers (TRC markers, BVH
-forward kinematics, MOT angles), the conventions pinned, the CLI, and bad input.
+"""Exports of upper-body poses: each format read back by the project's readers (TRC and C3D
+markers, BVH forward kinematics, MOT angles), the conventions pinned, the CLI, and bad input.
 
 The poses.json is built by hand from a few :class:`UpperBodyParams` with the tracker's own
 record (:class:`UpperFramePose`), as :func:`track_upper_scene` writes it: no rendering, no
@@ -11,6 +11,8 @@ from __future__ import annotations
 import json
 import logging
 import math
+import struct
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -23,6 +25,7 @@ from armtrack.cli import app
 from armtrack.config import config_to_dict
 from armtrack.errors import InputError
 from armtrack.fileio import write_json
+from armtrack.limits.io import read_c3d_points, read_markers
 from armtrack.limits.io.bvh import bvh_forward_kinematics, parse_bvh, read_bvh_markers
 from armtrack.limits.io.trc import read_trc_points
 from armtrack.limits.rotations import compose_swing_twist, decompose_swing_twist
@@ -196,6 +199,14 @@ def expected(poses_json: Path) -> dict[str, np.ndarray]:
     return out
 
 
+def expected_markers(e: dict[str, np.ndarray]) -> np.ndarray:
+    """The TRC / C3D markers of :func:`expected`, in TRC_MARKERS order: ``(F, 9, 3)`` mm."""
+    j = e["joints"]
+    return np.concatenate(
+        (e["ij"][:, None], j[:, :3], e["tip"][:, :1], j[:, 3:], e["tip"][:, 1:]), axis=1
+    )
+
+
 def worst(a: np.ndarray, b: np.ndarray) -> str:
     d = np.abs(a - b)
     i = np.unravel_index(np.nanargmax(d), d.shape)
@@ -213,16 +224,7 @@ def test_trc_round_trip_through_the_project_reader(poses_json: Path, units: str)
     e = expected(poses_json)
     assert r.labels == list(TRC_MARKERS) and r.rate_hz == 30.0 and r.source_units == units
     assert r.frame_numbers.tolist() == list(FRAMES)
-    want = np.concatenate(
-        (
-            e["ij"][:, None],
-            e["joints"][:, :3],
-            e["tip"][:, :1],
-            e["joints"][:, 3:],
-            e["tip"][:, 1:],
-        ),
-        axis=1,
-    )
+    want = expected_markers(e)
     has = e["has"]
     assert np.isnan(r.points[~has]).all(), "frames without a pose must be empty cells"
     assert np.allclose(r.points[has], want[has], atol=1e-3), worst(r.points[has], want[has])
@@ -233,6 +235,122 @@ def test_trc_fills_absent_frame_numbers_with_empty_rows(tmp_path: Path) -> None:
     r = read_trc_points(export_poses(path, "trc").path)
     assert r.frame_numbers.tolist() == [0, 1, 2, 3, 4]
     assert np.isnan(r.points[2:4]).all() and np.isfinite(r.points[[0, 1, 4]]).all()
+
+
+# ----------------------------------------------------------------------------------------- C3D
+
+
+@pytest.mark.parametrize("units", ["mm", "m"])
+def test_c3d_round_trip_through_the_project_reader(poses_json: Path, units: str) -> None:
+    res = export_poses(poses_json, "c3d", units=units)
+    assert res.path == poses_json.parent / "poses.c3d" and res.missing == 2 and res.units == units
+    r = read_c3d_points(res.path)
+    e = expected(poses_json)
+    assert r.labels == list(TRC_MARKERS) and r.rate_hz == 30.0 and r.source_units == units
+    assert r.frame_numbers.tolist() == list(FRAMES)
+    want, has = expected_markers(e), e["has"]
+    assert np.isnan(r.points[~has]).all(), "frames without a pose must be missing points"
+    assert np.allclose(r.points[has], want[has], atol=1e-3), worst(r.points[has], want[has])
+    for side in ("right", "left"):  # the limits pipeline reads each arm under our names
+        names = {k: f"{side}_{k}" for k in ("shoulder", "elbow", "wrist")}
+        md = read_markers(res.path, markerset={"IJ": "IJ", side: names}, side=side)
+        assert md.rate_hz == 30.0 and md.source_units == units and md.units == "mm"
+        for ours, label in (("IJ", "IJ"), *names.items()):
+            got, ref = md.markers[ours], want[:, TRC_MARKERS.index(label)]
+            assert np.isnan(got[~has]).all() and np.allclose(got[has], ref[has], atol=1e-3), (
+                f"{side} {ours}: {worst(got[has], ref[has])}"
+            )
+
+
+def test_convention_c3d_missing_points_are_zero_with_residual_minus_one(poses_json: Path) -> None:
+    """Read from the raw bytes (ezc3d turns them into NaN): a frame without a pose holds
+    (0, 0, 0) and residual −1; a posed frame residual 0; float samples, 1-based header frames."""
+    data = export_poses(poses_json, "c3d").path.read_bytes()
+    n_points, first, last = struct.unpack("<h2xhh", data[2:10])
+    scale, start = struct.unpack("<fh", data[12:18])
+    assert (n_points, first, last) == (len(TRC_MARKERS), FRAMES[0] + 1, FRAMES[-1] + 1)
+    assert scale < 0, "expected float samples (a negative POINT:SCALE)"
+    n = last - first + 1
+    raw = np.frombuffer(data, "<f4", n * n_points * 4, (start - 1) * 512).reshape(n, n_points, 4)
+    has = expected(poses_json)["has"]
+    assert (raw[~has, :, :3] == 0).all() and (raw[~has, :, 3] == -1).all()
+    assert (raw[has, :, 3] == 0).all() and (raw[has, :, :3] != 0).any(axis=-1).all()
+
+
+@pytest.mark.parametrize(
+    ("up", "units", "fps", "frames"),
+    [("z", "mm", 30.0, FRAMES), ("y", "m", 29.97, FRAMES), ("z", "mm", 50.0, (0, 1, 4))],
+)
+def test_trc_and_c3d_agree_marker_for_marker(
+    tmp_path: Path, up: str, units: str, fps: float, frames: tuple
+) -> None:
+    """Same labels, frame numbers (absent ones filled as missing), rate, gaps and positions."""
+    path = write_poses(tmp_path, frames=frames)
+    trc = read_trc_points(export_poses(path, "trc", fps=fps, up=up, units=units).path)
+    c3d = read_c3d_points(export_poses(path, "c3d", fps=fps, up=up, units=units).path)
+    assert c3d.labels == trc.labels == list(TRC_MARKERS)
+    assert c3d.frame_numbers.tolist() == trc.frame_numbers.tolist()
+    assert c3d.frame_numbers.tolist() == list(range(frames[0], frames[-1] + 1))
+    assert c3d.rate_hz == pytest.approx(trc.rate_hz, rel=1e-6) and c3d.source_units == units
+    gaps = np.isnan(trc.points)
+    assert (np.isnan(c3d.points) == gaps).all() and gaps.any() and not gaps.all()
+    d = np.abs(c3d.points - trc.points)[~gaps]
+    assert d.max() < 1e-3, worst(c3d.points[~gaps], trc.points[~gaps])
+
+
+def test_cli_writes_c3d(poses_json: Path) -> None:
+    runner = CliRunner()
+    res = runner.invoke(app, ["export", str(poses_json), "--to", "c3d"])
+    assert res.exit_code == 0, res.output
+    out = poses_json.parent / "poses.c3d"
+    assert f"wrote {out} (c3d, mm): 6 frame(s) at 30 fps" in res.output
+    assert "2 without a pose" in res.output
+    assert read_c3d_points(out).labels == list(TRC_MARKERS)
+    new = poses_json.parent / "new" / "deeper"
+    res = runner.invoke(
+        app, ["export", str(poses_json), "--to", "C3D", "-o", str(new), "--fps", "100"]
+    )
+    assert res.exit_code == 0, res.output
+    assert read_c3d_points(new / "poses.c3d").rate_hz == 100.0
+
+
+def test_a_failed_c3d_write_leaves_no_file(
+    poses_json: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """ezc3d failing half way leaves the older export, no file in a fresh folder and no
+    scratch; an output folder that cannot be made leaves nothing (and is a one-line error)."""
+    import ezc3d
+
+    out = export_poses(poses_json, "c3d").path
+    before = out.read_bytes()
+    scratch = tmp_path / "scratch"
+    scratch.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(scratch))
+
+    def failing(self: object, path: str, **kwargs: object) -> None:
+        Path(path).write_bytes(before[: len(before) // 2])
+        raise RuntimeError("disk full")
+
+    monkeypatch.setattr(ezc3d.c3d, "write", failing)
+    with pytest.raises(RuntimeError, match="disk full"):
+        export_poses(poses_json, "c3d")
+    assert out.read_bytes() == before
+    with pytest.raises(RuntimeError, match="disk full"):
+        export_poses(poses_json, "c3d", poses_json.parent / "fresh")
+    assert not (poses_json.parent / "fresh" / "poses.c3d").exists()
+    assert list(scratch.iterdir()) == []
+    monkeypatch.undo()
+    blocker = poses_json.parent / "blocker"
+    blocker.write_text("a file where the folder should be")
+    res = CliRunner().invoke(
+        app, ["export", str(poses_json), "--to", "c3d", "-o", str(blocker / "sub" / "x.c3d")]
+    )
+    assert res.exit_code == 2 and "error:" in res.output, res.output
+    assert sorted(p.name for p in poses_json.parent.rglob("*") if p.is_file()) == [
+        "blocker",
+        "poses.c3d",
+        "poses.json",
+    ]
 
 
 # ----------------------------------------------------------------------------------------- BVH
@@ -374,8 +492,9 @@ def test_cli_writes_each_format_beside_the_poses_or_into_a_new_folder(poses_json
 @pytest.mark.parametrize(
     ("args", "message"),
     [
-        (["--to", "fbx"], "expected one of bvh, trc, mot"),
-        (["--to", "c3d"], "ezc3d"),
+        (["--to", "fbx"], "expected one of bvh, trc, c3d, mot"),
+        (["--to", "c3d", "-o", "x.trc"], "does not match --to c3d"),
+        (["--to", "c3d", "--units", "cm"], "--units"),
         (["--to", "bvh", "-o", "x.trc"], "does not match --to bvh"),
         (["--to", "bvh", "--up", "x"], "--up"),
         (["--to", "trc", "--units", "cm"], "--units"),

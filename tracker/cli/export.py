@@ -1,6 +1,6 @@
-"""``armtrack export``: a tracked upper-body sequence as BVH, TRC or OpenSim MOT.
+"""``armtrack export``: a tracked upper-body sequence as BVH, TRC, C3D or OpenSim MOT.
 
-    armtrack export POSES.json --to bvh|trc|mot [-o OUT] [--fps HZ] [--up z|y] [--units mm|m]
+    armtrack export POSES.json --to bvh|trc|c3d|mot [-o OUT] [--fps HZ] [--up z|y] [--units mm|m]
 
 Reads the ``poses.json`` of ``armtrack track --body upper`` and writes ``OUT`` (default
 ``poses.<ext>`` beside it; a folder gets ``poses.<ext>`` inside, created if needed). The frame
@@ -25,7 +25,7 @@ def export(
             metavar="POSES.json", help="poses.json of armtrack track --body upper (or its folder)."
         ),
     ],
-    to: Annotated[str, typer.Option("--to", help="Format to write: bvh, trc or mot.")],
+    to: Annotated[str, typer.Option("--to", help="Format to write: bvh, trc, c3d or mot.")],
     out: Annotated[
         Path | None,
         typer.Option("--out", "-o", help="File or folder to write (default: beside POSES)."),
@@ -42,7 +42,7 @@ def export(
         typer.Option("--units", help="Length unit, mm or m (default: mm; m for mot)."),
     ] = None,
 ) -> None:
-    """Export tracked upper-body poses for Blender (bvh), OpenSim / Mokka (trc, mot)."""
+    """Export tracked upper-body poses for Blender (bvh), OpenSim / Mokka (trc, c3d, mot)."""
     from armtrack.cli_support import user_errors
 
     with user_errors():

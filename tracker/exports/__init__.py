@@ -6,10 +6,11 @@
 * ``bvh`` — a skeleton with the fitted sizes for Blender / MotionBuilder
   (:mod:`armtrack.tracker.exports.bvh`);
 * ``trc`` — virtual markers at the joints for OpenSim / Mokka (:mod:`armtrack.tracker.exports.trc`);
+* ``c3d`` — the same markers as a C3D file, through ezc3d, for Vicon Nexus / Mokka / OpenSim
+  (:mod:`armtrack.tracker.exports.c3d`);
 * ``mot`` — OpenSim joint angles with ISB names (:mod:`armtrack.tracker.exports.mot`).
 
-C3D is not written: it needs ezc3d, which this project does not depend on (TRC opens in the
-same tools). Every file is written atomically (:func:`armtrack.fileio.atomic_write`).
+Every file is written atomically (:func:`armtrack.fileio.atomic_write`).
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from pathlib import Path
 
 from armtrack.errors import InputError
 from armtrack.tracker.exports.bvh import write_bvh
+from armtrack.tracker.exports.c3d import write_c3d
 from armtrack.tracker.exports.mot import MotTable, isb_shoulder_angles, read_mot, write_mot
 from armtrack.tracker.exports.trc import TRC_MARKERS, write_trc
 from armtrack.tracker.exports.upper import UpperPoses, length_scale, read_upper_poses
@@ -36,14 +38,15 @@ __all__ = [
     "read_mot",
     "read_upper_poses",
     "write_bvh",
+    "write_c3d",
     "write_mot",
     "write_trc",
 ]
 
 #: The formats :func:`export_poses` writes, with their writers.
-EXPORT_FORMATS = {"bvh": write_bvh, "trc": write_trc, "mot": write_mot}
+EXPORT_FORMATS = {"bvh": write_bvh, "trc": write_trc, "c3d": write_c3d, "mot": write_mot}
 #: Each format's default length unit: the project's mm, OpenSim's metres for joint coordinates.
-DEFAULT_UNITS = {"bvh": "mm", "trc": "mm", "mot": "m"}
+DEFAULT_UNITS = {"bvh": "mm", "trc": "mm", "c3d": "mm", "mot": "m"}
 
 
 @dataclass(frozen=True)
@@ -62,11 +65,6 @@ class ExportResult:
 
 def _check_format(to: str) -> str:
     fmt = str(to).strip().lower().lstrip(".")
-    if fmt == "c3d":
-        raise InputError(
-            "--to c3d: not supported (C3D needs ezc3d, which armtrack does not install); "
-            "write trc, which Mokka and OpenSim open"
-        )
     if fmt not in EXPORT_FORMATS:
         raise InputError(f"--to: expected one of {', '.join(EXPORT_FORMATS)}, got {to!r}")
     return fmt
@@ -104,11 +102,11 @@ def export_poses(
     up: str = "z",
     units: str | None = None,
 ) -> ExportResult:
-    """Export an upper-body ``poses.json`` as BVH, TRC or MOT (module docstring).
+    """Export an upper-body ``poses.json`` as BVH, TRC, C3D or MOT (module docstring).
 
     Args:
         poses_path: the ``poses.json`` (or the tracking output folder holding it).
-        to: ``"bvh"``, ``"trc"`` or ``"mot"``.
+        to: ``"bvh"``, ``"trc"``, ``"c3d"`` or ``"mot"`` (:data:`EXPORT_FORMATS`).
         out: the file or folder to write (:func:`export_output_path`; folders are created).
         fps: frames per second; default the scene's ``truth.json`` ``fps``, else 30.
         up: ``"z"`` keeps the scene's world axes; ``"y"`` turns them so that Y is up.
