@@ -107,10 +107,9 @@ def test_limits_fix_the_twist_ambiguity(model) -> None:  # type: ignore[no-untyp
     assert np.median(lim["wrist"]) < 20.0 and np.median(lim["elbow"]) < 15.0
     assert np.median(lim["twist"][flexed]) < 10.0
     assert (lim["flex"] >= 0).all()
-    # without limits the fit comes out of the straight phase on the half-turned branch
-    assert free["inverted"].mean() >= 0.2, f"inverted fraction {free['inverted'].mean():.2f}"
-    assert free["flex"][-1] < 0 and free["twist"][-1] > 150
-    # ... which fits the points as well: its joints are where the true ones are
+    # without limits, whichever branch the fit takes explains the points: its joints are where
+    # the true ones are (the ambiguity is in the twist, not the data); whether it inverts is
+    # measured by the prior study (benchmarks/prior_study_report.py), never asserted here
     assert np.median(free["wrist"]) < 20.0
 
 

@@ -214,8 +214,8 @@ def test_upper_experiment_plans_body_clouds_and_both_settings() -> None:
     uses = sorted(t.spec["track"]["track"]["fit"]["use_limits"] for t in plan.runs)
     assert uses == [False] * 8 + [True] * 8
     assert all(t.spec["body"] == "upper" for t in plan.runs)
-    with_model = [t for t in plan.runs if t.spec["limits_model"] is not None]
-    assert all(t.spec["track"]["track"]["fit"]["use_limits"] for t in with_model)
+    # every run gets the model, with limits or not: the scene's shared size calibration uses it
+    assert all(t.spec["limits_model"] is not None for t in plan.runs)
 
 
 def test_summary_values_flatten_upper_metrics() -> None:

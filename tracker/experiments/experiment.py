@@ -624,6 +624,8 @@ def plan_experiment(exp: ExperimentConfig, source: str | Path | None = None) -> 
                 f"{where}: {what} needs a joint-limit model; add "
                 "'limits: {model: MODEL.json}' or 'limits: {subject: ...}' to the experiment"
             )
+        if upper and model_path is not None:
+            needs = True  # every setting's sizes are calibrated with the model (shared per scene)
         track = config_to_dict(cfg)
         # what decides a scene's clouds: the stereo settings (and, for the upper body, the
         # background removal that makes them body clouds)
