@@ -315,3 +315,14 @@ def test_non_finite_stereo_values_are_refused(overrides: list[str], key: str) ->
     # regression: an infinite region of interest or a NaN voxel size passed validation
     with pytest.raises(ConfigError, match=rf"{key}: Input should be a finite number"):
         load_config(StereoConfig, {}, overrides)
+
+
+def test_ply_round_trip_of_an_empty_cloud(tmp_path: Path) -> None:
+    """A frame with nothing in view writes a PLY of no points (open3d alone refuses to) and
+    reads back as empty arrays."""
+    z = np.zeros((0, 3), np.float32)
+    path = tmp_path / "empty.ply"
+    write_ply(FusedCloud(z, z, np.zeros((0, 3), np.uint8), {}), str(path))
+    pts, nrm, col = read_ply(str(path))
+    assert pts.shape == nrm.shape == col.shape == (0, 3)
+    assert [p.name for p in tmp_path.iterdir()] == ["empty.ply"]

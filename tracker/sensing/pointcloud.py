@@ -194,7 +194,9 @@ def write_ply(cloud: FusedCloud, path: str) -> None:
     fd, tmp = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=".ply", dir=dest.parent)
     os.close(fd)
     try:
-        if not o3d.io.write_point_cloud(tmp, pc, write_ascii=False):
+        if not len(cloud.points):  # open3d refuses to write an empty cloud: the header alone
+            Path(tmp).write_bytes(_EMPTY_PLY)
+        elif not o3d.io.write_point_cloud(tmp, pc, write_ascii=False):
             raise OSError(f"{dest}: open3d could not write the PLY file")
         os.replace(tmp, dest)
     except BaseException:
@@ -203,8 +205,20 @@ def write_ply(cloud: FusedCloud, path: str) -> None:
         raise
 
 
+#: A PLY of no points (a frame with nothing in view), as :func:`write_ply` writes it.
+_EMPTY_PLY = (
+    b"ply\nformat binary_little_endian 1.0\nelement vertex 0\nproperty double x\n"
+    b"property double y\nproperty double z\nend_header\n"
+)
+
+
 def read_ply(path: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Read a PLY written by :func:`write_ply`: ``(points, normals, colors uint8)``."""
+    """Read a PLY written by :func:`write_ply`: ``(points, normals, colors uint8)`` (empty
+    arrays for a cloud of no points)."""
+    with open(path, "rb") as fh:
+        if fh.read(len(_EMPTY_PLY)) == _EMPTY_PLY:
+            z = np.zeros((0, 3), np.float32)
+            return z, z.copy(), np.zeros((0, 3), np.uint8)
     pc = o3d.io.read_point_cloud(str(path))
     pts = np.asarray(pc.points, dtype=np.float32)
     nrm = np.asarray(pc.normals, dtype=np.float32) if pc.has_normals() else np.zeros_like(pts)
