@@ -171,9 +171,15 @@ class CloudPipeline:
 
             ctx = multiprocessing.get_context("spawn")  # fork would copy the fit's threads' locks
             self._pool = ProcessPoolExecutor(max_workers=1, mp_context=ctx)
-            self._pool.submit(_warm_worker)
+            self._warm = self._pool.submit(_warm_worker)
         self._queue: list[tuple[int, Any]] = []
         self._next = 0
+
+    def wait_ready(self) -> None:
+        """Wait until the worker has started (spawned and imported; a few seconds), e.g. to
+        time the steady state."""
+        if self._pool is not None:
+            self._warm.result()
 
     def start(self, frames: Sequence[int], *, here: bool = False) -> None:
         """Queue ``frames`` (after any queued before): for the worker, or with ``here`` (or
