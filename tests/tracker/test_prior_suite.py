@@ -269,4 +269,5 @@ def test_prior_study_loads_and_plans() -> None:
     assert priors["guided"] == "given" and priors["ranges_only"] == "none"
     off = [r for r in plan.runs if r.label["setting"] == "no_limits"]
     assert all(not r.spec["track"]["track"]["fit"]["use_limits"] for r in off)
-    assert all(r.spec["limits_model"] is None for r in off)
+    # the no-limits runs carry the model too: their scene's shared size calibration uses it
+    assert all(r.spec["limits_model"] is not None for r in off)
