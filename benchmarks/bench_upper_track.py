@@ -65,7 +65,7 @@ def main() -> None:
     from armtrack.tracker.sensing.pointcloud import frame_point_cloud
     from armtrack.tracker.sensing.segment import remove_background
     from armtrack.tracker.stages.upper_track import (
-        _estimate_track,
+        estimate_track,
         load_upper_run_config,
         truth_track,
     )
@@ -122,7 +122,7 @@ def main() -> None:
                 "iterations_mean": float(np.mean([p.iterations for p in poses])),
             }
             if truth is not None:
-                m = upper_body_metrics(_estimate_track(poses), truth)
+                m = upper_body_metrics(estimate_track(poses), truth)
                 row["mpjpe_mm"] = float(m["mpjpe_mm"]["mean"])
             best = runs.get(name)
             if best is None or row["warm_fit_s_mean"] < best["warm_fit_s_mean"]:

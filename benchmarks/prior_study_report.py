@@ -33,6 +33,7 @@ import json
 import sys
 from collections import defaultdict
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -64,7 +65,7 @@ def _bootstrap(
 def _frame_errors(runs: Path, row: dict[str, str]) -> dict[str, np.ndarray]:
     """Per-frame flags and errors of one run (both arms pooled as ``(F, 2)``)."""
     from armtrack.tracker.fitting.upper_metrics import per_frame_errors
-    from armtrack.tracker.stages.upper_track import _estimate_track, truth_track
+    from armtrack.tracker.stages.upper_track import estimate_track, truth_track
     from armtrack.tracker.synthetic.scene_dir import SceneDir
 
     run = runs / "runs" / row["run_id"]
@@ -72,7 +73,7 @@ def _frame_errors(runs: Path, row: dict[str, str]) -> dict[str, np.ndarray]:
     scene = SceneDir(doc["scene"])
     frames = doc["frames"]
     status = np.array([f["status"] for f in frames])
-    est = _estimate_track([_Pose(f) for f in frames])
+    est = estimate_track([_pose(f) for f in frames])
     truth, _ = truth_track(scene, [f["frame"] for f in frames])
     e = per_frame_errors(est, truth)
     keep = status != "lost"
@@ -88,26 +89,19 @@ def _frame_errors(runs: Path, row: dict[str, str]) -> dict[str, np.ndarray]:
     }
 
 
-class _Pose:
-    """A ``poses.json`` frame with the attributes ``_estimate_track`` reads."""
+def _pose(d: dict) -> SimpleNamespace:
+    """A ``poses.json`` frame as the attributes :func:`estimate_track` reads (``null`` → NaN)."""
 
-    def __init__(self, d: dict) -> None:
-        self.__dict__.update(d)
-        for k in (
-            "thorax_rotvec_rad",
-            "thorax_translation_mm",
-            "elbow_flexion_deg",
-            "pronation_deg",
-        ):
-            setattr(self, k, tuple(_nan(v) for v in d[k]))
-        self.shoulder_quaternion_wxyz = tuple(
-            tuple(_nan(x) for x in q) for q in d["shoulder_quaternion_wxyz"]
-        )
-        self.joints_mm = tuple(tuple(_nan(x) for x in j) for j in d["joints_mm"].values())
+    def floats(v: object) -> object:
+        return (
+            tuple(floats(x) for x in v) if isinstance(v, list) else float("nan" if v is None else v)
+        )  # type: ignore[arg-type]
 
-
-def _nan(v: object) -> float:
-    return float("nan") if v is None else float(v)  # type: ignore[arg-type]
+    keys = ("thorax_rotvec_rad", "thorax_translation_mm", "shoulder_quaternion_wxyz")
+    keys += ("elbow_flexion_deg", "pronation_deg")
+    return SimpleNamespace(
+        **{k: floats(d[k]) for k in keys}, joints_mm=floats(list(d["joints_mm"].values()))
+    )
 
 
 def main() -> None:

@@ -112,14 +112,7 @@ def main() -> None:
         if not recs:
             continue
         cells, doc = [], {"runs": len(recs)}
-        for k in (
-            "half_turn_rate",
-            "backwards_elbow_rate",
-            "mpjpe_mm_mean",
-            "right_twist_deg_median",
-            "thorax_position_mm_median",
-            "thorax_orientation_deg_median",
-        ):
+        for k in VALUES[:-1]:  # every value but the size error (pooled separately below)
             x = np.array([r[k] for r in recs], dtype=float)
             x = x[np.isfinite(x)]
             lo, hi = _bootstrap(x, args.resamples, 0)

@@ -69,7 +69,7 @@ def as_track(poses: Sequence[Any] | UpperBodyTrack) -> tuple[UpperBodyTrack, lis
         n = poses.n_frames
         return poses, list(range(n)), ["ok"] * n
     from armtrack.tracker.fitting.upper_track import UpperFramePose
-    from armtrack.tracker.stages.upper_track import _estimate_track
+    from armtrack.tracker.stages.upper_track import estimate_track
 
     rows = list(poses)
     bad = [type(p).__name__ for p in rows if not isinstance(p, UpperFramePose)]
@@ -78,7 +78,7 @@ def as_track(poses: Sequence[Any] | UpperBodyTrack) -> tuple[UpperBodyTrack, lis
             f"poses: expected a list of UpperFramePose (track_upper_clouds) or an UpperBodyTrack, "
             f"got a list with {bad[0]}"
         )
-    return _estimate_track(rows), [p.frame for p in rows], [p.status for p in rows]
+    return estimate_track(rows), [p.frame for p in rows], [p.status for p in rows]
 
 
 def _truth(truth: UpperBodyTrack | TwistTrap, n: int) -> UpperBodyTrack:

@@ -168,15 +168,15 @@ def _run_track(spec: Mapping[str, Any], out: Path, runs: Path) -> dict[str, Any]
 def _sizes_cache(spec: Mapping[str, Any], cfg: Any, runs: Path) -> Path:
     """Where the runs of one scene (its clouds) share their calibrated body sizes:
     ``RUNS/calibrations/<clouds folder>-<hash of the frames, model and settings>.json``."""
-    import dataclasses
     import hashlib
     import json
 
     from armtrack.config import config_to_dict
+    from armtrack.tracker.stages.upper_priors import calibration_config
 
     # every setting that shapes the calibration; the per-frame priors' switches do not
-    fit = dataclasses.replace(cfg.track.fit, use_limits=True, shoulder_prior=True)
-    track = config_to_dict(dataclasses.replace(cfg.track, fit=fit))
+    with_model = spec.get("limits_model") is not None
+    track = config_to_dict(calibration_config(cfg, with_model).track)
     calib = config_to_dict(cfg.calibration)
     doc = json.dumps(
         [spec["clouds_dir"], spec.get("limits_model"), spec["frames"], track, calib],

@@ -30,7 +30,7 @@ from armtrack.tracker.fitting.body import ArmBody
 from armtrack.tracker.fitting.fit_config import FitConfig
 from armtrack.tracker.fitting.kinematics import ArmPose, forward_kinematics
 from armtrack.tracker.fitting.prior import ShoulderPrior
-from armtrack.tracker.fitting.surface import robust_kernel, surface_distance
+from armtrack.tracker.fitting.surface import irls_weight, robust_kernel, surface_distance
 
 __all__ = ["ArmObjective", "Linearisation", "ObjectiveTerms", "retract"]
 
@@ -70,17 +70,6 @@ class ObjectiveTerms:
             self.pose[index],  # type: ignore[index]
             None if rad is None else rad[index],  # type: ignore[index]
         )
-
-
-def _irls_weight(r: torch.Tensor, kind: str, scale: float) -> torch.Tensor:
-    """``ρ'(r) / (2 r)``: the weight with which ``ρ(r)`` enters a Gauss–Newton step (``ρ(r)/r²`` form)."""
-    s2 = scale * scale
-    if kind == "geman_mcclure":
-        return s2 / (r * r + s2) ** 2
-    if kind == "truncated":
-        return torch.where(r.abs() < scale, torch.full_like(r, 1.0 / s2), torch.zeros_like(r))
-    a = r.abs()
-    return torch.where(a <= scale, torch.full_like(r, 0.5 / s2), 0.5 / (scale * a.clamp_min(1e-12)))
 
 
 @dataclass(frozen=True)
@@ -346,11 +335,11 @@ class ArmObjective:
         terms = self._terms(res, None if assoc is None else assoc[1], pose0)
         # per-residual coefficients c·ω with  cost = Σ c ρ(r),  ∇cost = Σ 2 c ω r J,  H ≈ Σ 2 c ω J Jᵀ
         n = max(self.n_points, 1)
-        coef = [_irls_weight(res["data"], cfg.robust, cfg.robust_scale_mm) / n]
+        coef = [irls_weight(res["data"], cfg.robust, cfg.robust_scale_mm) / n]
         if sizes[1]:
             vis = assoc[1]  # type: ignore[index]
             w = cfg.model_to_data_weight * vis / vis.sum(-1, keepdim=True).clamp_min(1.0)
-            coef.append(w * _irls_weight(res["m2d"], cfg.robust, cfg.robust_scale_mm))
+            coef.append(w * irls_weight(res["m2d"], cfg.robust, cfg.robust_scale_mm))
         if sizes[2]:
             coef.append(r0.new_ones(B, sizes[2]))
         cw = 2.0 * torch.cat(coef, -1)  # (B, K)

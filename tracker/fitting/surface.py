@@ -29,6 +29,7 @@ from armtrack.tracker.fitting.fit_config import FitConfig
 from armtrack.tracker.fitting.kinematics import ArmPose
 
 __all__ = [
+    "irls_weight",
     "robust_kernel",
     "segment_distance",
     "select_arm_points",
@@ -53,6 +54,18 @@ def robust_kernel(d: torch.Tensor, kind: str, scale: float) -> torch.Tensor:
         a = r.abs()
         return torch.where(a <= 1.0, 0.5 * r2, a - 0.5)
     raise ValueError(f"robust: expected geman_mcclure, huber or truncated, got {kind!r}")
+
+
+def irls_weight(r: torch.Tensor, kind: str, scale: float) -> torch.Tensor:
+    """``ρ'(r) / (2 r)`` of :func:`robust_kernel`: the weight with which residual ``r`` enters a
+    Gauss–Newton step (iteratively reweighted least squares)."""
+    s2 = scale * scale
+    if kind == "geman_mcclure":
+        return s2 / (r * r + s2) ** 2
+    if kind == "truncated":
+        return torch.where(r.abs() < scale, torch.full_like(r, 1.0 / s2), torch.zeros_like(r))
+    a = r.abs()
+    return torch.where(a <= scale, torch.full_like(r, 0.5 / s2), 0.5 / (scale * a.clamp_min(1e-12)))
 
 
 def segment_distance(p: torch.Tensor, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:

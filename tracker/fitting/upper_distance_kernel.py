@@ -9,7 +9,7 @@ the kernel reads the same primitives (:func:`~armtrack.tracker.fitting.upper_sur
 and ``tests/tracker/test_upper_fast.py`` pins its values, parts and gradients to the reference.
 Why a kernel: the torch version spends its time dispatching some 150 small operations on
 tensors of a few thousand elements; here each point costs ten primitive tests of a few dozen
-floating-point operations (about 1 µs per point on one core).
+floating-point operations (timings: ``benchmarks/bench_upper_track.py``).
 
 The kernel runs on the CPU in float64 (:mod:`numba`, compiled once and cached on disk); inputs
 of other dtypes are converted and the outputs converted back. Tensors on another device take

@@ -18,7 +18,7 @@ from scipy.spatial import cKDTree
 
 from armtrack.config import STRICT
 from armtrack.tracker.fitting.shoulder_prior import ShoulderPrior
-from armtrack.tracker.fitting.surface import robust_kernel
+from armtrack.tracker.fitting.surface import irls_weight, robust_kernel
 from armtrack.tracker.fitting.upper_distance_kernel import nearest_part_distances
 from armtrack.tracker.fitting.upper_kinematics import (
     N_DOF,
@@ -100,8 +100,8 @@ class UpperFitConfig:
     jacobian: Literal["auto", "rigid", "differences", "forward_ad"] = "auto"
     """How the residuals' Jacobians are computed. ``rigid`` (``auto``): every part moves rigidly
     with its frame (:func:`~armtrack.tracker.fitting.upper_surface.part_frames`), so a distance's
-    derivative is its gradient in space (one reverse pass over the points) dotted with the
-    frame's velocity (forward-mode autograd of the kinematics alone); exact, one distance
+    derivative is its gradient in space (from the compiled distance kernel) dotted with the
+    frame's velocity (central differences of the kinematics alone); exact, one distance
     evaluation per Jacobian instead of 17 (docs/tracker_upper.md, "Jacobians"). The references it
     is tested against: ``differences`` (forward differences, the 17 parameter sets in one batched
     evaluation; float64) and ``forward_ad`` (16 tangents through the whole objective)."""
@@ -113,17 +113,6 @@ class UpperFitConfig:
                 raise ValueError(
                     f"{name}_min_deg / {name}_max_deg: expected min < max, got {lo:g} and {hi:g}"
                 )
-
-
-def _irls_weight(r: torch.Tensor, kind: str, scale: float) -> torch.Tensor:
-    """``ρ'(r) / (2 r)`` of :func:`robust_kernel`: the weight of residual ``r`` in the step."""
-    s2 = scale * scale
-    if kind == "geman_mcclure":
-        return s2 / (r * r + s2) ** 2
-    if kind == "truncated":
-        return torch.where(r.abs() < scale, torch.full_like(r, 1.0 / s2), torch.zeros_like(r))
-    a = r.abs()
-    return torch.where(a <= scale, torch.full_like(r, 0.5 / s2), 0.5 / (scale * a.clamp_min(1e-12)))
 
 
 def _range_residual(x: torch.Tensor, lo: float, hi: float) -> torch.Tensor:
@@ -162,7 +151,7 @@ class _Objective:
             (math.radians(cfg.pronation_min_deg), math.radians(cfg.pronation_max_deg)),
         )
         self._tree: cKDTree | None = None
-        self._template: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None
+        self._template: tuple[torch.Tensor, ...] | None = None
 
     def _samples(self, pose: UpperBodyPose) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """The model → data samples at ``pose``: points and normals ``(B, M, 3)``, part ids
@@ -174,15 +163,14 @@ class _Objective:
             ss = surface_samples(pose, density, exposed=False)
             return ss.points_mm, ss.normals, ss.part
         R, o = part_frames(pose)  # (B, 7, 3, 3), (B, 7, 3)
-        if self._template is None:
+        if self._template is None:  # sample points and normals in their frames, and the frames
             ss = surface_samples(pose[:1].detach(), density, exposed=False)
             f = torch.tensor(PART_FRAME, device=ss.part.device)[ss.part]
             Rt = R[0, f].detach().transpose(-1, -2)  # (M, 3, 3)
             local = (Rt @ (ss.points_mm[0] - o[0, f].detach())[..., None])[..., 0]
             normal = (Rt @ ss.normals[0][..., None])[..., 0]
-            self._template = (local, normal, ss.part)
-        local, normal, part = self._template
-        f = torch.tensor(PART_FRAME, device=part.device)[part]
+            self._template = (local, normal, ss.part, f)
+        local, normal, part, f = self._template
         Rf = R[:, f]  # (B, M, 3, 3)
         return (
             o[:, f] + (Rf @ local[..., None])[..., 0],
@@ -357,13 +345,11 @@ class _Objective:
         v = v.reshape(B, 2, N_DOF, *v.shape[1:])
         return ((v[:, 0] - v[:, 1]) / (2.0 * _CD_STEP)).to(x.dtype)
 
-    def _frame_twists(
-        self, x: torch.Tensor, ref: torch.Tensor, pose: UpperBodyPose
-    ) -> torch.Tensor:
+    def _frame_twists(self, x: torch.Tensor, ref: torch.Tensor, R0: torch.Tensor) -> torch.Tensor:
         """Per parameter the velocity of each rigid frame: ``(B, 16, 7, 6)`` rows ``(ω, ȯ)`` with
         ``ω`` the angular velocity (world, per unit of the parameter) and ``ȯ`` the origin's
         velocity (mm), by central differences of the kinematics alone (cheap: no surface);
-        ``pose`` is the body posed at ``x``."""
+        ``R0 (B, 7, 3, 3)`` are the frames at ``x``."""
         ref64 = ref.detach().to(torch.float64).repeat_interleave(2 * N_DOF, 0)
         sizes64 = self.sizes.detach().to(torch.float64)
 
@@ -372,8 +358,6 @@ class _Objective:
             return torch.cat((R.flatten(-2), o), -1)  # (B', 7, 12)
 
         d = self._central(x, frames)  # (B, 16, 7, 12)
-        with torch.no_grad():
-            R0, _ = part_frames(pose)
         W = d[..., :9].reshape(*d.shape[:-1], 3, 3) @ R0[:, None].transpose(-1, -2)  # ω×
         omega = torch.stack((W[..., 2, 1], W[..., 0, 2], W[..., 1, 0]), -1)
         return torch.cat((omega, d[..., 9:]), -1)
@@ -394,8 +378,8 @@ class _Objective:
         with torch.no_grad():
             if pose is None:
                 pose = forward_upper_body(params, self.sizes)
-            _, origin = part_frames(pose)  # (B, 7, 3)
-        twists = self._frame_twists(x, ref, pose)  # (B, 16, 7, 6)
+            R0, origin = part_frames(pose)  # (B, 7, 3, 3), (B, 7, 3)
+        twists = self._frame_twists(x, ref, R0)  # (B, 16, 7, 6)
         res: dict[str, torch.Tensor] = dict.fromkeys(TERM_NAMES, x.new_zeros(B, 0))
         blocks = []
 
@@ -420,9 +404,9 @@ class _Objective:
             r = torch.sqrt((diff * diff).sum(-1) + 1e-12)
             res["model_to_data"] = r
             blocks.append(rigid_block(s, diff / r[..., None], frame_of[part].expand(B, -1)))
-        prior_keys = self._prior_keys() if self.cfg.use_limits else ()
+        pri = self._prior_residuals(params)
+        prior_keys = tuple(pri)  # in TERM_NAMES order; none without use_limits
         if prior_keys:
-            pri = self._prior_residuals(params)
             ref64 = ref.detach().to(torch.float64).repeat_interleave(2 * N_DOF, 0)
 
             def priors(xs: torch.Tensor) -> torch.Tensor:
@@ -430,15 +414,9 @@ class _Objective:
                 return torch.cat([r[k] for k in prior_keys], -1)
 
             blocks.append(self._central(x, priors))
-            for k in prior_keys:
-                res[k] = pri[k]
+            res.update(pri)
         J = torch.cat(blocks, -1) if blocks else x.new_zeros(B, N_DOF, 0)
         return res, J
-
-    def _prior_keys(self) -> tuple[str, ...]:
-        """The prior terms that have residuals (the shoulder only with a model)."""
-        keys = ("shoulder",) if self.limits is not None else ()
-        return (*keys, "elbow", "pronation")
 
     def normal_equations(
         self, x: torch.Tensor, ref: torch.Tensor, method: str
@@ -455,7 +433,7 @@ class _Objective:
         w = []
         for k in TERM_NAMES:
             if k in ("data", "model_to_data"):
-                w.append(c[k] * _irls_weight(res[k], cfg.robust, cfg.robust_scale_mm))
+                w.append(c[k] * irls_weight(res[k], cfg.robust, cfg.robust_scale_mm))
             else:
                 w.append(c[k])
         cw = 2.0 * torch.cat(w, -1)

@@ -81,7 +81,7 @@ class SegmentConfig:
     """RANSAC scores its hypotheses on a seeded draw of at most this many of the searched points
     (0: all of them); the winner's inliers are then found among all. A draw of 1,000 holds
     fewer than 20 of a plane's points (of the 5% a removed plane must hold) with a probability
-    below 1e-10, and the hypotheses cost a sixteenth of the time on a 16,000-point cloud."""
+    below 1e-10, and the hypotheses' cost no longer grows with the cloud."""
     max_planes: Annotated[int, Field(ge=0)] = 8
     """Most planes searched (removed or rejected)."""
     min_plane_share: Annotated[float, Field(ge=0.0, le=1.0)] = 0.05

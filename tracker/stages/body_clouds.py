@@ -144,9 +144,8 @@ class CloudPipeline:
     ``close()`` cancels what is left; ``secs`` sums the stereo and segmentation seconds.
 
     With ``workers=1`` a worker process makes the frames queued with ``start(frames)`` while the
-    tracker fits: decoding, stereo and background removal run on a second core (a thread does
-    not do: the fit's many small torch calls hold the GIL, and a thread pipeline measured no
-    overlap). The worker is spawned when the pipeline is made and imports while frames queued
+    tracker fits: decoding, stereo and background removal run on a second core (not a thread:
+    the fit's many small torch calls hold the GIL). The worker is spawned when the pipeline is made and imports while frames queued
     with ``start(frames, here=True)`` are made in this process (the calibration's frames). A
     script that makes one needs the usual ``if __name__ == "__main__":`` guard (the spawned
     worker imports it; Python says so otherwise). ``workers=0``: every frame in this process.

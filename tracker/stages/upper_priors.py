@@ -20,7 +20,7 @@ import numpy as np
 
 from armtrack.errors import InputError
 
-__all__ = ["run_prior", "shared_sizes"]
+__all__ = ["calibration_config", "run_prior", "shared_sizes"]
 
 log = logging.getLogger(__name__)
 
@@ -55,6 +55,13 @@ def run_prior(cfg: Any, limits: Any | None, prior_quaternions: Any | None) -> tu
     prior = fit_shoulder_prior(kind, prior_quaternions, seed=seed)
     log.info("shoulder prior %s fitted on %d quaternions", kind, len(prior_quaternions))
     return cfg, prior
+
+
+def calibration_config(cfg: Any, with_model: bool) -> Any:
+    """The run config a shared calibration runs with: ``cfg`` with every prior on (when there is
+    a model) and the given model as the prior, whatever the calling setting."""
+    fit = dataclasses.replace(cfg.track.fit, use_limits=with_model, shoulder_prior=True)
+    return dataclasses.replace(cfg, track=dataclasses.replace(cfg.track, fit=fit), prior="given")
 
 
 def _key(cfg: Any, limits: Any | None, frames: Sequence[int]) -> dict[str, Any]:
@@ -94,9 +101,7 @@ def shared_sizes(
     from armtrack.tracker.fitting.upper_body import UpperBodySizes
     from armtrack.tracker.fitting.upper_calibrate import calibrate_sizes
 
-    fit = dataclasses.replace(cfg.track.fit, use_limits=limits is not None, shoulder_prior=True)
-    track = dataclasses.replace(cfg.track, fit=fit)
-    calib_cfg = dataclasses.replace(cfg, track=track, prior="given")
+    calib_cfg = calibration_config(cfg, limits is not None)
     key = _key(calib_cfg, limits, [f for f, _ in clouds])
     path.parent.mkdir(parents=True, exist_ok=True)
     with open(path.with_name(path.name + ".lock"), "w") as lock:
@@ -111,7 +116,9 @@ def shared_sizes(
                 log.warning("%s: made with other frames or settings; calibrating again", path)
             except (ValueError, KeyError, TypeError) as err:
                 log.warning("%s: unreadable (%s); calibrating again", path, err)
-        calib = calibrate_sizes(clouds, track, cfg.calibration, limits, viewpoints_mm=viewpoints)
+        calib = calibrate_sizes(
+            clouds, calib_cfg.track, cfg.calibration, limits, viewpoints_mm=viewpoints
+        )
         write_json(
             path,
             {

@@ -50,6 +50,7 @@ __all__ = [
     "UpperTrackRun",
     "body_clouds",
     "compare_upper_with_without_limits",
+    "estimate_track",
     "load_upper_run_config",
     "track_upper_scene",
     "truth_track",
@@ -174,7 +175,9 @@ def truth_track(sd: Any, frames: Sequence[int]) -> tuple[Any, dict[str, float] |
     ), measures
 
 
-def _estimate_track(poses: Sequence[Any]) -> Any:
+def estimate_track(poses: Sequence[Any]) -> Any:
+    """The tracked frames (:class:`armtrack.tracker.fitting.upper_track.UpperFramePose`, in
+    order) as an :class:`armtrack.tracker.fitting.upper_metrics.UpperBodyTrack`, for scoring."""
     import torch
 
     from armtrack.limits.rotations import axis_angle_to_quaternion, quaternion_to_matrix
@@ -343,7 +346,7 @@ def track_upper_scene(
         if sd.truth_json.is_file():  # scoring only: nothing above has read the truth
             truth, measures = truth_track(sd, [p.frame for p in poses])
             metrics = upper_body_metrics(
-                _estimate_track(poses),
+                estimate_track(poses),
                 truth,
                 status=[p.status for p in poses],
                 est_sizes=body_sizes,
