@@ -1,7 +1,8 @@
 """The fit's fast paths pinned to their references: the compiled nearest-part kernel against
-``part_distances`` with autograd, the rigid-motion Jacobian against forward-mode autograd through
-the whole objective, and the model → data samples moved as rigid templates against
-``surface_samples`` posed afresh."""
+``part_distances`` with autograd, the compiled kinematics against ``forward_upper_body`` and
+``part_shapes``, the closed-form frame velocities against central differences of the kinematics,
+the rigid-motion Jacobian against forward-mode autograd through the whole objective, and the
+model → data samples moved as rigid templates against ``surface_samples`` posed afresh."""
 
 from __future__ import annotations
 
@@ -19,12 +20,21 @@ from armtrack.tracker.fitting.upper_distance_kernel import (
 )
 from armtrack.tracker.fitting.upper_fit import TERM_NAMES, UpperFitConfig, fit_upper_body
 from armtrack.tracker.fitting.upper_kinematics import (
+    N_DOF,
     UpperBodyParams,
     forward_upper_body,
+    frame_twists,
     pack_params,
+    unpack_params,
 )
 from armtrack.tracker.fitting.upper_objective import _Objective
-from armtrack.tracker.fitting.upper_surface import part_distances, surface_samples
+from armtrack.tracker.fitting.upper_pose_kernel import fast_pose, fast_pose_applies
+from armtrack.tracker.fitting.upper_surface import (
+    part_distances,
+    part_frames,
+    part_shapes,
+    surface_samples,
+)
 
 F64 = torch.float64
 SIZES = UpperBodySizes()
@@ -163,3 +173,60 @@ def test_fit_rigid_and_differences_agree(model: JointLimitModel) -> None:
     assert math.isclose(
         float(out["rigid"].objective[0]), float(out["differences"].objective[0]), rel_tol=1e-3
     )
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_compiled_kinematics_match_the_reference(seed: int) -> None:
+    """``fast_pose`` gives ``unpack_params`` / ``forward_upper_body`` / ``part_shapes`` to
+    1e-9 mm (angles 1e-12), shoulders off their references and thorax turns near zero alike."""
+    p = random_params(5, seed)
+    ref = p.shoulder_q
+    x = pack_params(p, ref)
+    x = x + 0.2 * torch.randn(x.shape, generator=torch.Generator().manual_seed(seed), dtype=F64)
+    x[0, :3] = 1e-10  # the thorax rotation vector's small-angle branch
+    sizes = as_size_tensor(SIZES)
+    assert fast_pose_applies(x, sizes)
+    params, pose, shapes = fast_pose(x, ref, sizes)
+    want_p = unpack_params(x, ref)
+    want = forward_upper_body(want_p, sizes)
+    want_s = part_shapes(want)
+    assert torch.allclose(params.shoulder_q, want_p.shoulder_q, atol=1e-12, rtol=0)
+    for name in ("T_world_thorax", "R_world_upper", "R_world_fore", "R_world_hand"):
+        assert torch.allclose(getattr(pose, name), getattr(want, name), atol=1e-12, rtol=0), name
+    assert torch.allclose(pose.joints_mm, want.joints_mm, atol=1e-9, rtol=0)
+    assert torch.allclose(pose.hand_mm, want.hand_mm, atol=1e-9, rtol=0)
+    for name in ("torso_centre", "torso_R", "torso_axes", "cap_a", "cap_b", "cap_r", "hand_half"):
+        got, exp = getattr(shapes, name), getattr(want_s, name)
+        assert torch.allclose(got, exp.expand_as(got), atol=1e-9, rtol=0), name
+    # where a derivative is wanted, or not float64 on the CPU, the reference serves
+    assert not fast_pose_applies(x.float(), sizes.float())
+    assert not fast_pose_applies(x, sizes.clone().requires_grad_(True))
+
+
+@pytest.mark.parametrize("shoulders_off", [False, True])
+def test_frame_twists_match_central_differences(shoulders_off: bool) -> None:
+    """The closed-form velocities of the seven frames (thorax rotation vector through SO(3)'s
+    left Jacobian, mirrored left arm) equal central differences of the kinematics, at the fit's
+    linearisation point ``δ = 0`` and away from it."""
+    p = random_params(3, 7)
+    ref = p.shoulder_q
+    x = pack_params(p, ref)
+    if shoulders_off:
+        x[:, [6, 7, 8, 11, 12, 13]] += 0.3
+    params = unpack_params(x, ref)
+    pose = forward_upper_body(params, SIZES)
+    delta = x[:, 6:].reshape(3, 2, 5)[..., :3]
+    got = frame_twists(params, pose, delta if shoulders_off else None)
+    h = 1e-6
+    steps = h * torch.eye(N_DOF, dtype=F64)
+    R0, _ = part_frames(pose)
+
+    def frames(xs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return part_frames(forward_upper_body(unpack_params(xs, ref[:, None]), SIZES))
+
+    (Rp, op), (Rm, om) = frames(x[:, None] + steps), frames(x[:, None] - steps)
+    W = (Rp - Rm) / (2 * h) @ R0[:, None].transpose(-1, -2)  # [ω]×
+    omega = torch.stack((W[..., 2, 1], W[..., 0, 2], W[..., 1, 0]), -1)
+    want = torch.cat((omega, (op - om) / (2 * h)), -1)
+    assert got.shape == (3, N_DOF, 7, 6)
+    assert float((got - want).abs().max()) < 1e-6 * float(want.abs().max())

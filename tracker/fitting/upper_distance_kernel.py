@@ -29,6 +29,7 @@ from armtrack.tracker.fitting.upper_surface import (
     CAPSULE_PARTS,
     HAND_PARTS,
     N_PARTS,
+    PartShapes,
     part_distances,
     part_shapes,
 )
@@ -130,7 +131,10 @@ def _np(t: torch.Tensor, shape: tuple[int, ...]) -> np.ndarray:
 
 
 def nearest_part_distances(
-    points_mm: torch.Tensor, pose: UpperBodyPose, exclude: torch.Tensor | None = None
+    points_mm: torch.Tensor,
+    pose: UpperBodyPose,
+    exclude: torch.Tensor | None = None,
+    shapes: PartShapes | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Per point the signed distance to the nearest part ``(B, N)`` (mm), that part's id
     ``(B, N)`` int64 (:data:`~armtrack.tracker.fitting.upper_surface.PART_NAMES`), and the
@@ -142,12 +146,13 @@ def nearest_part_distances(
         pose: the posed body, batch ``(B,)``.
         exclude: ``(N,)`` int64, a part each point leaves out (a surface sample's own part, to
             ask whether it lies inside another); ``-1`` none. Default none.
+        shapes: ``part_shapes(pose)`` when the caller has them (the compiled kinematics').
     """
     if points_mm.device.type != "cpu":
         return nearest_part_distances_torch(points_mm, pose, exclude)
     B = pose.batch_shape[0]
     N = points_mm.shape[-2]
-    sh = part_shapes(pose.detach())
+    sh = part_shapes(pose.detach()) if shapes is None else shapes
     d = np.empty((B, N))
     g = np.empty((B, N, 3))
     part = np.empty((B, N), dtype=np.int64)

@@ -19,8 +19,10 @@ pronation); the body sizes are given. One value per start hypothesis of a batch 
 ``ρ`` is :func:`armtrack.tracker.fitting.surface.robust_kernel`. ``use_limits=False`` drops exactly
 the last three terms. The minimiser is Levenberg–Marquardt with the robust terms by iteratively
 reweighted least squares (the gradient is the objective's, the Hessian Gauss–Newton), Jacobians
-by batched forward differences in float64 and by batched forward-mode autograd in float32 (see
-:attr:`UpperFitConfig.jacobian`). Nothing here reads ground truth.
+by rigid part motion (see :attr:`UpperFitConfig.jacobian`). :func:`prefer_equivalents` moves a
+fitted arm to the exactly equivalent pose (the model's symmetries,
+:func:`~armtrack.tracker.fitting.upper_kinematics.arm_equivalents`) the priors like best.
+Nothing here reads ground truth.
 
 Example:
     >>> from armtrack.tracker.fitting.upper_body import UpperBodySizes
@@ -53,6 +55,7 @@ from armtrack.tracker.fitting.upper_kinematics import (
     N_DOF,
     UpperBodyParams,
     UpperBodyPose,
+    arm_equivalents,
     forward_upper_body,
     pack_params,
     unpack_params,
@@ -61,6 +64,7 @@ from armtrack.tracker.fitting.upper_objective import (
     TERM_NAMES,
     UpperFitConfig,
     _Objective,
+    prior_residuals,
 )
 
 __all__ = [
@@ -70,6 +74,7 @@ __all__ = [
     "UpperFitResult",
     "evaluate_upper_body",
     "fit_upper_body",
+    "prefer_equivalents",
 ]
 
 #: Per-element statuses of :class:`UpperFitResult`.
@@ -213,6 +218,61 @@ def evaluate_upper_body(
     return obj.evaluate(x, ref)
 
 
+def prefer_equivalents(
+    params: UpperBodyParams,
+    limits: ShoulderPrior | JointLimitModel | None,
+    cfg: UpperFitConfig,
+) -> tuple[UpperBodyParams, torch.Tensor]:
+    """Per arm, the exact equivalent (:func:`~armtrack.tracker.fitting.upper_kinematics.arm_equivalents`)
+    that the priors like best: the data cannot choose between them, the priors can.
+
+    An arm changes only where an equivalent's prior cost is lower by more than ``1e-9`` (plus
+    ``1e-6`` relative); without priors (``use_limits=False``) nothing changes, so the baseline
+    without limits is untouched. ``params`` of batch ``(B,)``.
+
+    Returns:
+        The parameters ``(B,)`` and which arms changed, bool ``(B, 2)``.
+    """
+    if len(params.batch_shape) != 1:
+        raise ValueError(f"params: expected batch shape (B,), got {tuple(params.batch_shape)}")
+    B = params.batch_shape[0]
+    if not cfg.use_limits:
+        return params, torch.zeros(B, 2, dtype=torch.bool, device=params.elbow_rad.device)
+    prior = _check_limits(limits, cfg)
+    eq = arm_equivalents(params)  # (4, B)
+    with torch.no_grad():
+        flat = UpperBodyParams(
+            *(
+                t.reshape(4 * B, *t.shape[2:])
+                for t in (
+                    eq.thorax_rotvec,
+                    eq.thorax_translation_mm,
+                    eq.shoulder_q,
+                    eq.elbow_rad,
+                    eq.pronation_rad,
+                )
+            )
+        )
+        res = prior_residuals(flat, prior, cfg)
+        cost = sum(r * r for r in res.values()).reshape(4, B, 2)  # type: ignore[union-attr]
+    k = torch.argmin(cost, dim=0)  # (B, 2)
+    best = cost.gather(0, k[None])[0]
+    changed = best < cost[0] - (1e-9 + 1e-6 * cost[0])
+    k = torch.where(changed, k, torch.zeros_like(k))
+    pick = k[None, :, :, None]
+    q = params.shoulder_q.expand(B, 2, 4)
+    out = UpperBodyParams(
+        params.thorax_rotvec.expand(B, 3),
+        params.thorax_translation_mm.expand(B, 3),
+        torch.where(changed[..., None], eq.shoulder_q.gather(0, pick.expand(1, B, 2, 4))[0], q),
+        torch.where(changed, eq.elbow_rad.gather(0, k[None])[0], params.elbow_rad.expand(B, 2)),
+        torch.where(
+            changed, eq.pronation_rad.gather(0, k[None])[0], params.pronation_rad.expand(B, 2)
+        ),
+    )
+    return out, changed
+
+
 def fit_upper_body(
     points_mm: torch.Tensor,
     start: UpperBodyParams | torch.Tensor,
@@ -322,9 +382,9 @@ def fit_upper_body(
     is_rad[3:6] = False
     tol = torch.where(is_rad, cfg.tolerance_step_rad, cfg.tolerance_step_mm).to(dtype)
     with torch.no_grad():
-        cur = sum(obj.evaluate(packed(), q).values())
+        finite = torch.ones(B, dtype=torch.bool, device=device)  # objective finite so far
         for _ in range(cfg.max_iter):
-            active = ~done & torch.isfinite(cur)
+            active = ~done & finite
             if not bool(active.any()):
                 break
             idx = torch.nonzero(active).flatten()
@@ -334,6 +394,7 @@ def fit_upper_body(
             # samples held (c_ref too): re-pairing at each trial makes the objective jump
             # (samples crossing the visibility threshold) by more than a small step gains
             g, H, assoc, c_ref = obj.normal_equations(xi, qi, method)
+            finite[idx] = torch.isfinite(c_ref)
             if keep is not None:  # fixed parameters: zero gradient, identity rows and columns
                 g = g * keep
                 H = H * (keep[:, None] & keep[None, :]) + torch.diag((~keep).to(dtype))
@@ -357,7 +418,6 @@ def fit_upper_body(
                     tr[acc] = p_try.thorax_translation_mm
                     q[acc] = p_try.shoulder_q
                     el[acc], pr[acc] = p_try.elbow_rad, p_try.pronation_rad
-                    cur[acc] = c_try[ok]
                     lam[acc] = (lam[acc] / 3.0).clamp_min(1e-12)
                     done[acc[(gain < cfg.tolerance_cost) | small[ok]]] = True
                 rej = pending & ~ok

@@ -55,13 +55,16 @@ from armtrack.tracker.fitting.objective import retract
 from armtrack.tracker.fitting.upper_body import UpperBodySizes, as_size_tensor, size_index
 
 __all__ = [
+    "ARM_SYMMETRIES",
     "JOINT_NAMES",
     "N_DOF",
     "PARAM_NAMES",
     "SIDES",
     "UpperBodyParams",
     "UpperBodyPose",
+    "arm_equivalents",
     "forward_upper_body",
+    "frame_twists",
     "mirror_left",
     "pack_params",
     "unpack_params",
@@ -116,9 +119,11 @@ def _mirror_frame(R: torch.Tensor) -> torch.Tensor:
 
 
 def _rx(angle: torch.Tensor) -> torch.Tensor:
-    """Rotations ``(..., 3, 3)`` by ``angle (...)`` radians about ``+x``."""
-    z = torch.zeros_like(angle)
-    return quaternion_to_matrix(axis_angle_to_quaternion(torch.stack((angle, z, z), dim=-1)))
+    """Rotations ``(..., 3, 3)`` by ``angle (...)`` radians about ``+x`` (``Rx·(0, 1, 0) =
+    (0, cos, sin)``), built directly: the forward kinematics runs inside every fit iteration."""
+    c, s = torch.cos(angle), torch.sin(angle)
+    z, o = torch.zeros_like(angle), torch.ones_like(angle)
+    return torch.stack((o, z, z, z, c, -s, z, s, c), dim=-1).reshape(*angle.shape, 3, 3)
 
 
 @dataclass(frozen=True)
@@ -328,6 +333,131 @@ def forward_upper_body(
         R_world_fore=rots_w[..., 1, :, :],
         R_world_hand=rots_w[..., 2, :, :],
         sizes=s.expand(*batch, s.shape[-1]),
+    )
+
+
+def _skew(v: torch.Tensor) -> torch.Tensor:
+    """The cross-product matrices ``[v]× (..., 3, 3)`` of ``v (..., 3)``."""
+    z = torch.zeros_like(v[..., 0])
+    x, y, w = v.unbind(-1)
+    return torch.stack((z, -w, y, w, z, -x, -y, x, z), -1).reshape(*v.shape, 3)
+
+
+def _left_jacobian(rv: torch.Tensor) -> torch.Tensor:
+    """SO(3)'s left Jacobian ``(..., 3, 3)`` at rotation vectors ``rv (..., 3)``: column ``k`` is
+    the world angular velocity of ``exp(rv)`` per unit of ``rv_k`` (series below 1e-4 rad)."""
+    th2 = (rv * rv).sum(-1)[..., None, None]
+    th = torch.sqrt(th2)
+    small = th < 1e-4
+    safe = torch.where(small, torch.ones_like(th), th)
+    a = torch.where(small, 0.5 - th2 / 24.0, (1.0 - torch.cos(safe)) / (safe * safe))
+    b = torch.where(small, 1.0 / 6.0 - th2 / 120.0, (safe - torch.sin(safe)) / safe**3)
+    K = _skew(rv)
+    eye = torch.eye(3, dtype=rv.dtype, device=rv.device)
+    return eye + a * K + b * (K @ K)
+
+
+def frame_twists(
+    params: UpperBodyParams, pose: UpperBodyPose, increments: torch.Tensor | None = None
+) -> torch.Tensor:
+    """How the body's seven rigid frames move per packed parameter (:data:`PARAM_NAMES`), in
+    closed form; ``increments (..., 2, 3)`` are the shoulders' ``δ`` of the packed vector
+    (default ``0``, the fit's linearisation point: ``q = retract(q_ref, δ)``).
+
+    Frames in the order of :func:`armtrack.tracker.fitting.upper_surface.part_frames`: thorax,
+    then right and left upper arm, forearm, hand. Returns ``(..., 16, 7, 6)``: rows ``(ω, ȯ)``,
+    the frame's world angular velocity (rad per unit of the parameter) and its origin's velocity
+    (IJ, shoulder, elbow, hand centre; mm per unit). The thorax's rotation vector acts through
+    SO(3)'s left Jacobian; a shoulder increment turns its arm about the shoulder along the upper
+    arm's own axes, the elbow about its hinge ``a2``, the pronation the hand about the forearm's
+    axis. A left arm's angular velocities are its right-arm convention's mirrored (a reflection
+    negates an axial vector): ``−`` the world frame's columns, but ``+`` for the lateral ``a3``.
+    ``pose`` is :func:`forward_upper_body` at ``params``.
+    """
+    T = pose.T_world_thorax
+    dtype, device = T.dtype, T.device
+    t = T[..., :3, 3]
+    origins = torch.stack(
+        (
+            t,
+            pose.shoulder_mm[..., 0, :],
+            pose.elbow_mm[..., 0, :],
+            pose.hand_mm[..., 0, :],
+            pose.shoulder_mm[..., 1, :],
+            pose.elbow_mm[..., 1, :],
+            pose.hand_mm[..., 1, :],
+        ),
+        dim=-2,
+    )  # (..., 7, 3)
+    batch = origins.shape[:-2]
+    omega = torch.zeros(*batch, N_DOF, 7, 3, dtype=dtype, device=device)
+    pivot = torch.zeros(*batch, N_DOF, 7, 3, dtype=dtype, device=device)
+    jl = _left_jacobian(params.thorax_rotvec.to(dtype).expand(*batch, 3))
+    omega[..., 0:3, :, :] = jl.transpose(-1, -2)[..., :, None, :]
+    pivot[..., 0:3, :, :] = t[..., None, None, :]
+    sign_axes = torch.tensor([[1.0, 1.0, 1.0], [-1.0, -1.0, 1.0]], dtype=dtype, device=device)
+    for side in range(2):
+        up, fore = pose.R_world_upper[..., side, :, :], pose.R_world_fore[..., side, :, :]
+        sgn = 1.0 if side == 0 else -1.0
+        k0, f = 6 + 5 * side, 1 + 3 * side  # first parameter, upper-arm frame
+        arm = slice(f, f + 3)
+        # shoulder increments: the upper arm's own axes (columns), mirrored for the left arm;
+        # away from δ = 0 the body rates of q_ref ⊗ (1, δ/2)/|·| are (I − [δ/2]×) / (1 + |δ/2|²)
+        if increments is None:
+            cols = (up * sign_axes[side]).transpose(-1, -2)  # (..., 3 params, 3)
+        else:
+            h = 0.5 * increments[..., side, :].to(dtype).expand(*batch, 3)
+            W = (torch.eye(3, dtype=dtype, device=device) - _skew(h)) / (1.0 + (h * h).sum(-1))[
+                ..., None, None
+            ]
+            cols = ((up * sign_axes[side]) @ W).transpose(-1, -2)
+        omega[..., k0 : k0 + 3, arm, :] = cols[..., :, None, :]
+        pivot[..., k0 : k0 + 3, arm, :] = pose.shoulder_mm[..., side, None, None, :]
+        omega[..., k0 + 3, f + 1 : f + 3, :] = sgn * up[..., None, :, 1]  # elbow hinge a2
+        pivot[..., k0 + 3, f + 1 : f + 3, :] = pose.elbow_mm[..., side, None, :]
+        omega[..., k0 + 4, f + 2, :] = -sgn * fore[..., :, 0]  # pronation: about the forearm
+        pivot[..., k0 + 4, f + 2, :] = pose.wrist_mm[..., side, :]
+    o_dot = torch.linalg.cross(omega, origins[..., None, :, :] - pivot, dim=-1)
+    o_dot[..., 3:6, :, :] = torch.eye(3, dtype=dtype, device=device)[:, None, :]
+    return torch.cat((omega, o_dot), -1)
+
+
+#: The arm's exact symmetries (:func:`arm_equivalents`), in order.
+ARM_SYMMETRIES = ("identity", "hand", "mirror", "mirror_hand")
+
+
+def _wrap_angle(a: torch.Tensor) -> torch.Tensor:
+    """Angles (rad) wrapped into ``(−π, π]``."""
+    return torch.atan2(torch.sin(a), torch.cos(a))
+
+
+def arm_equivalents(params: UpperBodyParams) -> UpperBodyParams:
+    """The arm parameters that pose the model's surface identically, batch ``(4, ...)`` in the
+    order of :data:`ARM_SYMMETRIES` (applied to both arms alike; mix arms by indexing).
+
+    The upper arm and forearm are round and the hand slab is symmetric under a half turn about
+    its long axis, so per arm: ``hand`` is ``π + 180°`` (the slab turned over); ``mirror`` is the
+    upper arm turned half about its own axis with the elbow bent the other way,
+    ``(q·Rx(180°), −β, π + 180°)``, which leaves the forearm and the hand frames unchanged
+    (``Rx(π)·Ry(−β) = Ry(β)·Rx(π)``); ``mirror_hand`` is both. No data term can tell them apart;
+    only the priors can (the half-turned shoulder of the seed paper's Figure 4 is ``mirror``
+    of a valid pose). Pronations are wrapped into ``(−180°, 180°]``; the rest is unchanged.
+    """
+    b = params.batch_shape
+    q = params.shoulder_q.expand(*b, 2, 4)
+    beta = params.elbow_rad.expand(*b, 2)
+    pron = params.pronation_rad.expand(*b, 2)
+    half = torch.zeros_like(q)
+    half[..., 1] = 1.0  # Rx(180°) as (w, x, y, z)
+    q_m = quaternion_multiply(q, half)
+    flip = _wrap_angle(pron + math.pi)
+    rep = (4, *(1,) * len(b))
+    return UpperBodyParams(
+        params.thorax_rotvec.expand(*b, 3)[None].repeat(*rep, 1),
+        params.thorax_translation_mm.expand(*b, 3)[None].repeat(*rep, 1),
+        torch.stack((q, q, q_m, q_m)),
+        torch.stack((beta, beta, -beta, -beta)),
+        torch.stack((_wrap_angle(pron), flip, flip, _wrap_angle(pron))),
     )
 
 

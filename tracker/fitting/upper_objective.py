@@ -25,16 +25,19 @@ from armtrack.tracker.fitting.upper_kinematics import (
     UpperBodyParams,
     UpperBodyPose,
     forward_upper_body,
+    frame_twists,
     unpack_params,
 )
+from armtrack.tracker.fitting.upper_pose_kernel import fast_pose, fast_pose_applies
 from armtrack.tracker.fitting.upper_surface import (
     PART_FRAME,
+    PartShapes,
     part_frames,
     surface_distance,
     surface_samples,
 )
 
-__all__ = ["TERM_NAMES", "UpperFitConfig"]
+__all__ = ["TERM_NAMES", "UpperFitConfig", "prior_residuals"]
 
 #: The objective's terms (:attr:`UpperFitResult.terms`), each weighted; their sum is the objective.
 TERM_NAMES = ("data", "model_to_data", "shoulder", "elbow", "pronation")
@@ -101,7 +104,9 @@ class UpperFitConfig:
     """How the residuals' Jacobians are computed. ``rigid`` (``auto``): every part moves rigidly
     with its frame (:func:`~armtrack.tracker.fitting.upper_surface.part_frames`), so a distance's
     derivative is its gradient in space (from the compiled distance kernel) dotted with the
-    frame's velocity (central differences of the kinematics alone); exact, one distance
+    frame's velocity (in closed form, :func:`~armtrack.tracker.fitting.upper_kinematics.frame_twists`;
+    the body posed by the compiled kinematics of
+    :mod:`~armtrack.tracker.fitting.upper_pose_kernel` in float64 on the CPU); exact, one distance
     evaluation per Jacobian instead of 17 (docs/tracker_upper.md, "Jacobians"). The references it
     is tested against: ``differences`` (forward differences, the 17 parameter sets in one batched
     evaluation; float64) and ``forward_ad`` (16 tangents through the whole objective)."""
@@ -117,6 +122,28 @@ class UpperFitConfig:
 
 def _range_residual(x: torch.Tensor, lo: float, hi: float) -> torch.Tensor:
     return torch.relu(lo - x) + torch.relu(x - hi)
+
+
+def prior_residuals(
+    params: UpperBodyParams, limits: ShoulderPrior | None, cfg: UpperFitConfig
+) -> dict[str, torch.Tensor]:
+    """The priors' residuals ``(B, 2)`` per arm (square roots of the weighted penalties:
+    ``shoulder`` when ``limits`` is given, ``elbow``, ``pronation``); none without
+    ``cfg.use_limits``. ``params`` of batch ``(B,)``."""
+    out: dict[str, torch.Tensor] = {}
+    if not cfg.use_limits:
+        return out
+    B = params.elbow_rad.shape[0]
+    if limits is not None and cfg.shoulder_prior:
+        u = limits.penalty_residual(params.shoulder_q.reshape(-1, 4), check=False)
+        out["shoulder"] = math.sqrt(cfg.shoulder_weight) * u.reshape(B, 2)
+    elo, ehi = math.radians(cfg.elbow_min_deg), math.radians(cfg.elbow_max_deg)
+    plo, phi = math.radians(cfg.pronation_min_deg), math.radians(cfg.pronation_max_deg)
+    out["elbow"] = math.sqrt(cfg.elbow_weight) * _range_residual(params.elbow_rad, elo, ehi)
+    out["pronation"] = math.sqrt(cfg.pronation_weight) * _range_residual(
+        params.pronation_rad, plo, phi
+    )
+    return out
 
 
 @dataclass(frozen=True)
@@ -146,10 +173,6 @@ class _Objective:
         self.points, self.sizes, self.cfg, self.viewpoints = points, sizes, cfg, viewpoints
         self.limits = limits if cfg.use_limits and cfg.shoulder_prior else None
         self.use_m2d = cfg.model_to_data_weight > 0 and points.shape[0] > 0
-        self.ranges = (
-            (math.radians(cfg.elbow_min_deg), math.radians(cfg.elbow_max_deg)),
-            (math.radians(cfg.pronation_min_deg), math.radians(cfg.pronation_max_deg)),
-        )
         self._tree: cKDTree | None = None
         self._template: tuple[torch.Tensor, ...] | None = None
 
@@ -178,6 +201,17 @@ class _Objective:
             part,
         )
 
+    def posed(
+        self, x: torch.Tensor, ref: torch.Tensor
+    ) -> tuple[UpperBodyParams, UpperBodyPose, PartShapes | None]:
+        """The parameters, the posed body and (from the compiled kinematics) its primitives at
+        ``x``: :func:`fast_pose` where no derivative is wanted, else the differentiable
+        ``forward_upper_body`` (primitives ``None``: computed where needed)."""
+        if fast_pose_applies(x, self.sizes):
+            return fast_pose(x, ref, self.sizes)
+        params = unpack_params(x, ref)
+        return params, forward_upper_body(params, self.sizes), None
+
     def _nearest(self, s: torch.Tensor) -> torch.Tensor:
         """Index ``(B, M)`` of the nearest cloud point of each sample ``s (B, M, 3)``: a KD-tree
         of the cloud on the CPU (built once per frame), a brute-force search on other devices."""
@@ -189,18 +223,22 @@ class _Objective:
         return torch.as_tensor(idx, dtype=torch.int64).reshape(s.shape[:-1])
 
     def associate(
-        self, x: torch.Tensor, ref: torch.Tensor, pose: UpperBodyPose | None = None
+        self,
+        x: torch.Tensor,
+        ref: torch.Tensor,
+        pose: UpperBodyPose | None = None,
+        shapes: PartShapes | None = None,
     ) -> _Association | None:
-        """Nearest cloud points and used samples at ``x`` (no autograd; ``pose``: the body
-        posed at ``x``, when the caller has it)."""
+        """Nearest cloud points and used samples at ``x`` (no autograd; ``pose`` and
+        ``shapes``: the body posed at ``x`` and its primitives, when the caller has them)."""
         if not self.use_m2d:
             return None
         with torch.no_grad():
             if pose is None:
-                pose = forward_upper_body(unpack_params(x, ref), self.sizes)
+                _, pose, shapes = self.posed(x, ref)
             s, n, part = self._samples(pose)
             # exposed: not inside another part by more than 1 mm (as surface_samples)
-            used = nearest_part_distances(s, pose, part)[0] > -1.0
+            used = nearest_part_distances(s, pose, part, shapes)[0] > -1.0
             if self.viewpoints is not None:
                 to_cam = self.viewpoints[None, None] - s[..., None, :]
                 cos = (n[..., None, :] * to_cam).sum(-1) / torch.linalg.vector_norm(to_cam, dim=-1)
@@ -213,14 +251,13 @@ class _Objective:
     ) -> dict[str, torch.Tensor]:
         """Residuals ``(B, n)`` per term: ``data`` and ``model_to_data`` distances (mm), and the
         priors' square roots ``shoulder``, ``elbow``, ``pronation`` (weights included)."""
-        params = unpack_params(x, ref)
-        pose = forward_upper_body(params, self.sizes)
+        params, pose, shapes = self.posed(x, ref)
         B = x.shape[0]
         empty = x.new_zeros(B, 0)
         out = dict.fromkeys(TERM_NAMES, empty)
         if self.points.shape[0]:
             if self._plain(x):  # values only: the compiled kernel
-                out["data"] = nearest_part_distances(self.points, pose)[0]
+                out["data"] = nearest_part_distances(self.points, pose, None, shapes)[0]
             else:  # differentiable (calibration, the forward-mode reference)
                 out["data"] = surface_distance(self.points, pose)
         if assoc is not None:
@@ -237,23 +274,7 @@ class _Objective:
         return fwAD.unpack_dual(x).tangent is None
 
     def _prior_residuals(self, params: UpperBodyParams) -> dict[str, torch.Tensor]:
-        """The priors' residuals ``(B, 2)`` (square roots of the weighted penalties); none
-        without ``use_limits``."""
-        cfg = self.cfg
-        out: dict[str, torch.Tensor] = {}
-        if not cfg.use_limits:
-            return out
-        B = params.elbow_rad.shape[0]
-        if self.limits is not None:
-            q = params.shoulder_q
-            u = self.limits.penalty_residual(q.reshape(-1, 4), check=False)
-            out["shoulder"] = math.sqrt(cfg.shoulder_weight) * u.reshape(B, 2)
-        (elo, ehi), (plo, phi) = self.ranges
-        out["elbow"] = math.sqrt(cfg.elbow_weight) * _range_residual(params.elbow_rad, elo, ehi)
-        out["pronation"] = math.sqrt(cfg.pronation_weight) * _range_residual(
-            params.pronation_rad, plo, phi
-        )
-        return out
+        return prior_residuals(params, self.limits, self.cfg)
 
     def robust_coefficients(
         self, res: dict[str, torch.Tensor], assoc: _Association | None
@@ -299,12 +320,12 @@ class _Objective:
         ref: torch.Tensor,
         assoc: _Association | None,
         method: str,
-        pose: UpperBodyPose | None = None,
+        posed: tuple[UpperBodyParams, UpperBodyPose, PartShapes | None] | None = None,
     ) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
         """Residuals at ``x`` (per term ``(B, n)``) and the stacked Jacobian ``(B, 16, K)``
-        (``pose``: the body posed at ``x``, when the caller has it)."""
+        (``posed``: :meth:`posed` at ``x``, when the caller has it)."""
         if method == "rigid":
-            return self._jacobian_rigid(x, ref, assoc, pose)
+            return self._jacobian_rigid(x, ref, assoc, posed)
         B = x.shape[0]
         keys = TERM_NAMES
         assoc_k = None if assoc is None else assoc.repeat(N_DOF + (method == "differences"))
@@ -345,41 +366,23 @@ class _Objective:
         v = v.reshape(B, 2, N_DOF, *v.shape[1:])
         return ((v[:, 0] - v[:, 1]) / (2.0 * _CD_STEP)).to(x.dtype)
 
-    def _frame_twists(self, x: torch.Tensor, ref: torch.Tensor, R0: torch.Tensor) -> torch.Tensor:
-        """Per parameter the velocity of each rigid frame: ``(B, 16, 7, 6)`` rows ``(ω, ȯ)`` with
-        ``ω`` the angular velocity (world, per unit of the parameter) and ``ȯ`` the origin's
-        velocity (mm), by central differences of the kinematics alone (cheap: no surface);
-        ``R0 (B, 7, 3, 3)`` are the frames at ``x``."""
-        ref64 = ref.detach().to(torch.float64).repeat_interleave(2 * N_DOF, 0)
-        sizes64 = self.sizes.detach().to(torch.float64)
-
-        def frames(xs: torch.Tensor) -> torch.Tensor:
-            R, o = part_frames(forward_upper_body(unpack_params(xs, ref64), sizes64))
-            return torch.cat((R.flatten(-2), o), -1)  # (B', 7, 12)
-
-        d = self._central(x, frames)  # (B, 16, 7, 12)
-        W = d[..., :9].reshape(*d.shape[:-1], 3, 3) @ R0[:, None].transpose(-1, -2)  # ω×
-        omega = torch.stack((W[..., 2, 1], W[..., 0, 2], W[..., 1, 0]), -1)
-        return torch.cat((omega, d[..., 9:]), -1)
-
     def _jacobian_rigid(
         self,
         x: torch.Tensor,
         ref: torch.Tensor,
         assoc: _Association | None,
-        pose: UpperBodyPose | None = None,
+        posed: tuple[UpperBodyParams, UpperBodyPose, PartShapes | None] | None = None,
     ) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
         """:meth:`jacobian` by rigid part motion (``UpperFitConfig.jacobian``): a residual ``r``
         at a point ``p`` whose part rides on frame ``f`` changes as ``∂r/∂θ = g · (ω_f × (p −
         o_f) + ȯ_f) = (ω_f, ȯ_f) · ((p − o_f) × g, g)`` with ``g = ∂r/∂p``."""
         B, N = x.shape[0], self.points.shape[0]
-        params = unpack_params(x, ref)
         frame_of = torch.tensor(PART_FRAME, dtype=torch.int64, device=x.device)
         with torch.no_grad():
-            if pose is None:
-                pose = forward_upper_body(params, self.sizes)
-            R0, origin = part_frames(pose)  # (B, 7, 3, 3), (B, 7, 3)
-        twists = self._frame_twists(x, ref, R0)  # (B, 16, 7, 6)
+            params, pose, shapes = self.posed(x, ref) if posed is None else posed
+            origin = part_frames(pose)[1]  # (B, 7, 3)
+        delta = x.detach()[:, 6:].reshape(B, 2, 5)[..., :3]
+        twists = frame_twists(params.detach(), pose, delta).to(x.dtype)  # (B, 16, 7, 6)
         res: dict[str, torch.Tensor] = dict.fromkeys(TERM_NAMES, x.new_zeros(B, 0))
         blocks = []
 
@@ -394,7 +397,7 @@ class _Objective:
             return torch.gather(every, 2, frame[:, None, None, :].expand(-1, N_DOF, 1, -1))[:, :, 0]
 
         if N:
-            d, part, g = nearest_part_distances(self.points, pose)
+            d, part, g = nearest_part_distances(self.points, pose, None, shapes)
             res["data"] = d
             # the point is fixed, the surface moves: the distance changes by −g · v
             blocks.append(-rigid_block(self.points.expand(B, N, 3), g, frame_of[part]))
@@ -426,9 +429,9 @@ class _Objective:
         model → data pairs found at ``x`` and the objective ``(B,)`` at ``x`` with those pairs."""
         cfg = self.cfg
         with torch.no_grad():
-            pose = forward_upper_body(unpack_params(x, ref), self.sizes)
-        assoc = self.associate(x, ref, pose)
-        res, J = self.jacobian(x, ref, assoc, method, pose)
+            posed = self.posed(x, ref)
+        assoc = self.associate(x, ref, posed[1], posed[2])
+        res, J = self.jacobian(x, ref, assoc, method, posed if method == "rigid" else None)
         c = self.robust_coefficients(res, assoc)
         w = []
         for k in TERM_NAMES:

@@ -9,11 +9,16 @@ Per frame (:meth:`UpperBodyTracker.step`), on a cloud whose background is alread
    frame and after a lost one (:func:`search_upper_body`): the thorax from the cloud's shape (the
    top of the head, the chest's horizontal extent, facing the cameras), refined alone, then for
    each arm a grid of shoulder rotations and elbow flexions scored with the other arm held, the
-   best few of each arm paired and refined together;
+   best few of each arm paired and refined together on the data alone, each arm moved to the
+   exactly equivalent pose the priors like best
+   (:func:`~armtrack.tracker.fitting.upper_fit.prefer_equivalents`: a half-turned shoulder
+   with the elbow bent backwards is the same surface as the valid pose, and a prior-bound
+   refinement could not cross from one to the other), and refined again with the priors;
 3. near a straight elbow, where the upper arm's twist cannot be seen, extra starts turned about
    that upper arm by each of ``straight_twists_deg``: the lowest objective wins, but the warm
    start keeps the frame unless another beats it by more than ``tie_tolerance`` (relative);
-4. :func:`armtrack.tracker.fitting.upper_fit.fit_upper_body` from every start at once;
+4. :func:`armtrack.tracker.fitting.upper_fit.fit_upper_body` from every start at once; the
+   winner's arms moved to their preferred equivalents and refined when that changes one;
 5. the frame is judged by its data: the share of cloud points farther than ``lost_distance_mm``
    from the body's surface (``unexplained``). Above ``lost_fraction`` the frame is searched
    afresh; the better of the two is kept, with status ``reinit`` when the search explains the
@@ -21,7 +26,8 @@ Per frame (:meth:`UpperBodyTracker.step`), on a cloud whose background is alread
 
 Statuses: ``ok``, ``reinit``, ``lost``, ``no_data`` (too few points: the last pose is carried,
 NaN before any). ``use_limits=False`` in the fit turns off exactly the priors: the starts, the
-search, the schedule and the judging are the same. Nothing here reads ground truth.
+search, the schedule and the judging are the same (without priors no equivalent is preferred:
+the data cannot tell them apart). Nothing here reads ground truth.
 
 Example:
     >>> cfg = UpperTrackConfig()
@@ -58,6 +64,7 @@ from armtrack.tracker.fitting.upper_fit import (
     UpperFitResult,
     evaluate_upper_body,
     fit_upper_body,
+    prefer_equivalents,
 )
 from armtrack.tracker.fitting.upper_kinematics import (
     JOINT_NAMES,
@@ -350,7 +357,12 @@ def search_upper_body(
                     base.pronation_rad,
                 )
             )
-    res = fit_upper_body(points_mm, _stack(pairs), sizes, limits, fcfg, **kw)
+    # the pairs refined on the data alone, each arm moved to the exact equivalent the priors
+    # like best (a prior-bound refinement could not cross to it), then refined with the priors
+    free_cfg = dataclasses.replace(fcfg, use_limits=False)
+    data_only = fit_upper_body(points_mm, _stack(pairs), sizes, None, free_cfg, **kw)
+    preferred, _ = prefer_equivalents(data_only.params, limits, fcfg)
+    res = fit_upper_body(points_mm, preferred, sizes, limits, fcfg, **kw)
     order = torch.argsort(res.objective, stable=True)
     return _select(res, order)
 
@@ -439,7 +451,14 @@ class UpperBodyTracker:
         best = int(torch.argmin(res.objective))
         if float(res.objective[0]) <= float(res.objective[best]) * (1.0 + cfg.tie_tolerance):
             best = 0
-        return _select(res, torch.tensor([best])), len(starts)
+        res = _select(res, torch.tensor([best]))
+        preferred, changed = prefer_equivalents(res.params, self.fit_limits, cfg.fit)
+        if not bool(changed.any()):
+            return res, len(starts)
+        alt = fit_upper_body(
+            pts, preferred, self.sizes, self.fit_limits, fcfg, viewpoints_mm=self.viewpoints
+        )
+        return (alt if float(alt.objective[0]) < float(res.objective[0]) else res), len(starts) + 1
 
     def _search(self, pts: torch.Tensor) -> UpperFitResult:
         res = search_upper_body(
