@@ -7,6 +7,10 @@ Local workers never outlive the batch: each one asks the kernel to kill it when 
 (``prctl(PR_SET_PDEATHSIG)`` on Linux) and also watches its parent's pid from a thread (every
 platform), and :meth:`LocalBackend.close` with ``cancel`` terminates the workers instead of
 letting them finish. Workers ignore Ctrl-C: the batch process stops them itself.
+
+A worker that dies breaks the whole local pool; :meth:`LocalBackend.dead_workers` then names the
+workers that died on their own (pid → exit code), as opposed to those the pool terminated after,
+so the batch can tell which task's worker died.
 """
 
 from __future__ import annotations
@@ -90,6 +94,7 @@ class LocalBackend:
     def __init__(self, workers: int, threads: int, fn: TaskFn) -> None:
         self.workers, self.threads, self._fn = workers, threads, fn
         self._pool = self._new_pool()
+        self._dead: dict[int, int] = {}
 
     def _new_pool(self) -> Any:
         import multiprocessing
@@ -109,10 +114,17 @@ class LocalBackend:
         from concurrent.futures.process import BrokenProcessPool
 
         if isinstance(err, BrokenProcessPool):
+            procs = dict(getattr(self._pool, "_processes", None) or {})
             self._pool.shutdown(wait=False, cancel_futures=True)
             self._pool = self._new_pool()
+            self._dead = _died_on_their_own(procs)
             return True
         return False
+
+    def dead_workers(self) -> dict[int, int]:
+        """Pid → exit code of the workers of the last broken pool that died on their own (not
+        terminated by the pool afterwards): the ones whose task killed them."""
+        return dict(self._dead)
 
     def worker_pids(self) -> list[int]:
         """Pids of the live worker processes."""
@@ -137,6 +149,20 @@ class LocalBackend:
                 if p.is_alive():
                     p.kill()
                     p.join(1.0)
+
+
+def _died_on_their_own(procs: dict[int, Any], timeout_s: float = 5.0) -> dict[int, int]:
+    """Pid → exit code of the processes of a broken pool that did not end by the pool's
+    SIGTERM; waits (up to ``timeout_s``) for the pool to finish terminating the others."""
+    deadline = time.monotonic() + timeout_s
+    for p in procs.values():
+        with contextlib.suppress(OSError, ValueError, AssertionError):
+            p.join(max(0.0, deadline - time.monotonic()))
+    codes = {pid: p.exitcode for pid, p in procs.items()}
+    while None in codes.values() and time.monotonic() < deadline:  # reaped by the pool's thread
+        time.sleep(0.02)
+        codes = {pid: p.exitcode for pid, p in procs.items()}
+    return {pid: int(c) for pid, c in codes.items() if c is not None and c != -int(signal.SIGTERM)}
 
 
 class RayBackend:
