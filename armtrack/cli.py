@@ -26,6 +26,7 @@ COMMAND_MODULES = (
     "armtrack.tracker.cli.serve",
     "armtrack.tracker.cli.calib",
     "armtrack.tracker.cli.export",
+    "armtrack.tracker.cli.view",
 )
 
 app = typer.Typer(

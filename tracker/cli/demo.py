@@ -30,6 +30,8 @@ images alone, sizes calibrated, with and without the model::
     upper_track/          with_limits/, without_limits/ (poses.json, sizes.json, metrics.json),
                           clouds/ (body clouds, shared), comparison.png (both fits over the
                           images), metrics.json (both runs)
+    inverted_arm.mp4      both fits drawn over a camera's images, side by side
+    inverted_arm.rrd      a rerun recording: cameras, images, clouds, both fits, the truth
 
 ``--quick`` uses a small subject and a short fit, and tracks 8 frames of the bundled scene only
 and renders and tracks 3 upper-body frames (seconds, for tests); its numbers say little.
@@ -166,6 +168,7 @@ def demo(
             "track": f"{Path(out) / 'metrics.json'}, {Path(out) / 'track'}",
             "render": str(Path(out) / "scenes" / "upper_inverted_arm"),
             "upper_track": str(Path(out) / "upper_track"),
+            "viewers": ", ".join(str(p) for p in upper.get("viewers", ())),
         }
     )
     for step, s in {**res["seconds"], **track["seconds"], **upper["seconds"]}.items():

@@ -190,8 +190,12 @@ def run_upper_demo(
     ``configs/track/upper.yaml``) into ``DIR/upper_track/``. ``quick`` renders and tracks the
     first 3 frames with a short 2-frame calibration and a smaller search.
 
+    Then the overlay video and the rerun recording of both runs
+    (:func:`armtrack.tracker.viewers.write_viewers`: ``DIR/inverted_arm.mp4``, ``.rrd``).
+
     Returns:
-        ``{"metrics": {"with_limits", "without_limits"}, "run": comparison dict, "seconds"}``.
+        ``{"metrics": {"with_limits", "without_limits"}, "run": comparison dict, "seconds",
+        "viewers": the files written}``.
     """
     from armtrack.resources import default_path
     from armtrack.tracker.stages.scenes import render_scene_file
@@ -241,4 +245,10 @@ def run_upper_demo(
             limits_path=str(model_path),
         )
     seconds["upper_track"] = time.perf_counter() - t0
-    return {"metrics": run["metrics"] or {}, "run": run, "seconds": seconds}
+    from armtrack.tracker.viewers import write_viewers
+
+    t0 = time.perf_counter()
+    with st("writing the inverted arm's overlay video and rerun recording…"):
+        viewers = write_viewers(run["with_limits"].out_dir, run["without_limits"].out_dir, out)
+    seconds["viewers"] = time.perf_counter() - t0
+    return {"metrics": run["metrics"] or {}, "run": run, "seconds": seconds, "viewers": viewers}
