@@ -257,6 +257,54 @@ def test_the_server_sweeps_expired_sessions(model) -> None:  # type: ignore[no-u
         assert c.get(f"/v1/sessions/{sid}").status_code == 410
 
 
+# ------------------------------------------------------------------------ session ownership
+def test_a_session_is_invisible_to_other_clients(secured: str, clock: FakeClock) -> None:
+    with _client(secured, ALICE) as alice, _client(secured, BOB) as bob:
+        sid = _open(alice)
+        never = bob.get("/v1/sessions/never-created")
+        assert never.status_code == 404
+        for method, path, kw in (
+            ("GET", f"/v1/sessions/{sid}", {}),
+            ("DELETE", f"/v1/sessions/{sid}", {}),
+            ("POST", f"/v1/sessions/{sid}/frames", {"json": {"points": [[0, 0, 0]], "frame": 0}}),
+        ):
+            r = bob.request(method, path, **kw)
+            assert r.status_code == 404, (method, r.text)  # 404 as never created: not 403
+            assert _detail(r) == _detail(never).replace("never-created", sid)
+        info = alice.get(f"/v1/sessions/{sid}").json()  # untouched by bob's requests
+        assert info["frames"] == 0 and info["last_frame"] is None
+        clock.advance(31)  # idle past 30 s: the owner is told it expired, others still 404
+        assert bob.get(f"/v1/sessions/{sid}").status_code == 404
+        assert alice.get(f"/v1/sessions/{sid}").status_code == 410
+        assert bob.delete(f"/v1/sessions/{sid}").status_code == 404
+
+
+def test_store_ownership() -> None:
+    from armtrack.tracker.service import ServiceError, SessionStore
+
+    clock = FakeClock()
+    store = SessionStore(4, per_client=1, ttl_s=100, idle_s=30, clock=clock)
+    a = _Fake("a")
+    store.add(a, "token:alice")  # type: ignore[arg-type]
+    assert store.get("a", "token:alice") is a and store.get("a") is a  # None: any client
+    for call in (store.get, store.remove):
+        with pytest.raises(ServiceError) as err:
+            call("a", "token:bob")
+        assert err.value.status == 404 and "never created" in err.value.message
+    store.add(_Fake("b"), "token:bob")  # type: ignore[arg-type]  # bob's cap is his own
+    with pytest.raises(ServiceError) as err:
+        store.add(_Fake("c"), "token:alice")  # type: ignore[arg-type]
+    assert err.value.status == 429 and "Retry-After" in err.value.headers
+    clock.advance(31)
+    with pytest.raises(ServiceError) as err:
+        store.get("a", "token:bob")
+    assert err.value.status == 404
+    with pytest.raises(ServiceError) as err:
+        store.remove("a", "token:alice")
+    assert err.value.status == 410
+    assert store.sweep() == ["b"] and len(store) == 0
+
+
 # ----------------------------------------------------------------------------- session caps
 def test_per_client_and_global_caps_answer_429_with_retry_after(
     secured: str, clock: FakeClock
@@ -363,6 +411,68 @@ def test_shutdown_finishes_a_running_fit(model, monkeypatch: pytest.MonkeyPatch)
         release.set()
         poster.join(30)
     assert result == {"status": 200, "body": {"session": sid, "frame": 0, "pose": None}}
+
+
+# ---------------------------------------------------------------------------- body timeout
+def _raw_post(url: str, head_extra: str, parts: list[bytes], pause_s: float) -> tuple[int, bytes]:
+    """POST /v1/limits/check over a raw socket: the headers, then ``parts`` ``pause_s`` apart;
+    (status, everything the server sent until it closed or 5 s passed)."""
+    import socket
+
+    host, port = url.rsplit("/", 1)[-1].split(":")
+    with socket.create_connection((host, int(port)), timeout=5) as s:
+        s.sendall(
+            f"POST /v1/limits/check HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\n"
+            f"{head_extra}\r\n".encode()
+        )
+        for part in parts:
+            time.sleep(pause_s)
+            try:
+                s.sendall(part)
+            except (BrokenPipeError, ConnectionResetError):  # it answered and closed: read it
+                break
+        data = b""
+        while b"\r\n\r\n" not in data or len(data.partition(b"\r\n\r\n")[2]) < _length(data):
+            chunk = s.recv(65536)
+            if not chunk:
+                break
+            data += chunk
+    return int(data.split(b" ", 2)[1]), data
+
+
+def _length(response: bytes) -> int:
+    head = response.partition(b"\r\n\r\n")[0].decode("latin-1").lower()
+    return next(
+        int(v)
+        for k, _, v in (h.partition(":") for h in head.split("\r\n"))
+        if k == "content-length"
+    )
+
+
+def test_a_stalled_or_slow_body_answers_408_and_the_server_goes_on(model) -> None:  # type: ignore[no-untyped-def]
+    from armtrack.tracker.service import create_app
+
+    app = create_app({"quick": model}, fit_workers=1, warm_lookup=False, body_timeout_s=0.5)
+    body = json.dumps({"quaternions": [[1.0, 0.0, 0.0, 0.0]]}).encode()
+    with serving(app) as (url, _), _client(url) as c:
+        t0 = time.monotonic()
+        status, data = _raw_post(url, f"Content-Length: {len(body)}\r\n", [body[:10]], 0.0)
+        assert status == 408 and b"within 0.5 s" in data and b"connection: close" in data
+        assert time.monotonic() - t0 < 4
+        # a body that keeps coming but takes longer than the budget in all
+        fives = [body[i : i + 5] for i in range(0, len(body), 5)]  # 8 pieces, 0.1 s apart
+        status, _ = _raw_post(url, f"Content-Length: {len(body)}\r\n", fives, 0.1)
+        assert status == 408
+        # chunked and stalled after the first chunk
+        status, _ = _raw_post(url, "Transfer-Encoding: chunked\r\n", [b'4\r\n{"qu\r\n'], 0.0)
+        assert status == 408
+        # a slow body within the budget is answered
+        pieces = [body[i : i + 8] for i in range(0, len(body), 8)]
+        status, data = _raw_post(url, f"Content-Length: {len(body)}\r\n", pieces, 0.02)
+        assert status == 200 and b'"n":1,"inside":[' in data
+        assert c.get("/healthz").status_code == 200
+    with pytest.raises(ValueError, match="body_timeout_s"):
+        create_app({}, body_timeout_s=0.0, warm_lookup=False)
 
 
 # ------------------------------------------------------------------------------ body limits
@@ -499,3 +609,53 @@ def test_cli_serve_with_a_token_logs_json_lines(model_path: Path) -> None:
         ("/v1/sessions/{session_id}", 404),
     ]
     assert ALICE not in err and "authentication bearer token" in err
+
+
+# -------------------------------------------------------------------------------- load test
+def test_the_load_test_machinery(model_path: Path, tmp_path: Path) -> None:
+    """benchmarks/bench_service_load.py for 3 s with one client of each role, against a server
+    in this process: every answer as expected, the JSON complete."""
+    import importlib.util
+    import sys
+
+    import cv2
+    import torch
+
+    path = Path(__file__).resolve().parents[2] / "benchmarks" / "bench_service_load.py"
+    saved_path, saved_threads = list(sys.path), (torch.get_num_threads(), cv2.getNumThreads())
+    try:
+        spec = importlib.util.spec_from_file_location("bench_service_load", path)
+        assert spec is not None and spec.loader is not None
+        bench = importlib.util.module_from_spec(spec)
+        sys.modules[spec.name] = bench  # its dataclass looks its module up
+        spec.loader.exec_module(bench)
+        out = tmp_path / "load.json"
+        args = bench.parse_args(
+            ["--seconds", "3", "--clients", "4", "--frames", "2", "--think-s", "0.05",
+             "--rss-every", "1", "--server", "thread", "--model", str(model_path),
+             "--out", str(out)]
+        )  # fmt: skip
+        bench.load_test(args)
+    finally:
+        sys.path[:] = saved_path
+        sys.modules.pop("bench_service_load", None)
+        sys.modules.pop("bench_service", None)
+        torch.set_num_threads(saved_threads[0])
+        cv2.setNumThreads(saved_threads[1])
+    doc = json.loads(out.read_text(encoding="utf-8"))
+    assert {"kinds", "responses_5xx", "rss_mb", "rss", "poses", "targets", "machine"} <= set(doc)
+    assert doc["responses_5xx"] == 0 and doc["unexpected"] == [] and doc["check_mismatches"] == 0
+    assert doc["roles"] == {"check": 1, "track": 1, "bad": 1, "slow": 1}
+    kinds = doc["kinds"]
+    for kind in ("limits/check raw10k", "session frame (cloud)", "session of another client",
+                 "oversized frame, chunked (own session)", "slow send (body dripped)"):  # fmt: skip
+        assert kinds[kind]["count"] >= 1, kind
+        assert set(kinds[kind]) >= {"status", "p50_ms", "p95_ms", "p99_ms"}
+    assert kinds["session of another client"]["status"] == {
+        "404": kinds["session of another client"]["count"]
+    }
+    assert any(k.startswith("malformed:") for k in kinds) and any(
+        k.startswith("oversized:") for k in kinds
+    )
+    assert doc["poses"]["identical"] and doc["poses"]["frames_compared"] >= 2
+    assert len(doc["rss_mb"]) >= 2 and doc["rss"]["max_mb"] > 0

@@ -47,6 +47,9 @@ Choices:
   ``/healthz`` needs ``Authorization: Bearer <token>`` (401 with ``WWW-Authenticate: Bearer``);
   compared in constant time, never logged. Without a token ``armtrack serve`` listens on
   loopback only. A request's client is ``token:NAME`` for a named token, else its address.
+* **Session ownership**: a session belongs to the client that created it; for any other client
+  its id answers 404 on every session path (as an id never created — not 403, and not 410 after
+  expiry: existence is not leaked).
 * **Session lifetimes**: a session expires ``--session-ttl-s`` (3600) after creation or
   ``--session-idle-s`` (600) after its last request, checked on access and by a sweep every
   30 s; an expired id answers 410, one never created (or deleted) 404. A session fitting a
@@ -56,6 +59,9 @@ Choices:
 * **Fit budget**: ``--fit-timeout-s`` (default none): a frame fitted longer answers 504 and
   the session stays as it was; the session takes its next frame once the abandoned thread
   ends (:mod:`armtrack.tracker.service.budget`).
+* **Body timeout**: a request whose body has not fully arrived 60 s after the route started
+  reading it (``create_app(body_timeout_s=...)``) answers 408 and its connection is closed: a
+  client that uploads slowly or stalls half-way does not hold its connection for ever.
 * **Access log**: one JSON line per request on the logger ``armtrack.tracker.service.access``
   (time, method, route template, status, duration_ms, client, session) — no headers, query
   strings or bodies; ``armtrack serve`` writes it to stderr (``--no-access-log``).

@@ -36,6 +36,8 @@ from armtrack.tracker.service import schemas as S
 from armtrack.tracker.service.budget import fit_under_budget
 from armtrack.tracker.service.http import (
     BodySizeLimit,
+    BodyTimeout,
+    client_of,
     doc_body,
     error_response,
     format_validation,
@@ -85,16 +87,8 @@ def load_models(models: Mapping[str, JointLimitModel | str | Path]) -> dict[str,
 
 
 _ERRORS: dict[int | str, dict[str, Any]] = {
-    c: {"model": S.ErrorResponse} for c in (400, 401, 404, 409, 410, 413, 415, 422, 429, 500, 504)
-}
-
-
-_OCTET = {
-    "type": "string",
-    "format": "binary",
-    "description": "Raw little-endian floats, (N, 4) quaternions (w, x, y, z) or (N, 3, 3) "
-    "matrices, row-major; headers X-Shape (e.g. '10000,4') and X-Dtype (float32 default, "
-    "float64). Options as query parameters.",
+    c: {"model": S.ErrorResponse}
+    for c in (400, 401, 404, 408, 409, 410, 413, 415, 422, 429, 500, 504)
 }
 
 
@@ -116,6 +110,7 @@ def create_app(
     max_limits_bytes: int | None = None,
     max_session_bytes: int | None = None,
     fit_timeout_s: float | None = None,
+    body_timeout_s: float | None = 60.0,
 ) -> FastAPI:
     """Build the tracking service's FastAPI app.
 
@@ -134,6 +129,9 @@ def create_app(
         fit_timeout_s: a frame whose fit runs longer answers 504 and leaves the session as it
             was (``None``: no limit). The fit's thread runs on until the fit ends (Python
             cannot stop it) and the session accepts its next frame after that.
+        body_timeout_s: a request whose body has not fully arrived this many seconds after
+            the route started reading it answers 408 (``None``: no limit): slow or stalled
+            uploads do not hold connections for ever.
         max_sessions: open sessions allowed at once, all clients together (429 beyond).
         fit_workers: frames fitted at the same time (worker threads; default: CPU count, at
             most 4). Frames of one session are always fitted one after another.
@@ -169,6 +167,10 @@ def create_app(
     ):
         if v < 1024:
             raise ValueError(f"{name}: expected at least 1024, got {v}")
+    if body_timeout_s is not None and not (math.isfinite(body_timeout_s) and body_timeout_s > 0):
+        raise ValueError(
+            f"body_timeout_s: expected a positive number or None, got {body_timeout_s}"
+        )
     if fit_timeout_s is not None and not (math.isfinite(fit_timeout_s) and fit_timeout_s > 0):
         raise ValueError(f"fit_timeout_s: expected a positive number or None, got {fit_timeout_s}")
     body_routes = {
@@ -228,10 +230,11 @@ def create_app(
     app = FastAPI(
         title="armtrack tracking service",
         version=__version__,
-        description=_DESCRIPTION,
+        description=S.DESCRIPTION,
         lifespan=lifespan,
     )
     app.state.models, app.state.sessions, app.state.executor = loaded, store, executor
+    app.add_middleware(BodyTimeout, timeout_s=body_timeout_s)
     app.add_middleware(BodySizeLimit, limit=max_request_bytes, routes=body_routes)
     app.add_middleware(BearerAuth, tokens=tokens)  # before the body is read
     app.add_middleware(AccessLog)  # outermost: it logs the 401s and 413s too
@@ -337,7 +340,7 @@ def create_app(
         responses=_ERRORS,
         tags=["limits"],
         openapi_extra=doc_body(
-            registry, {"application/json": S.CheckRequest, "application/octet-stream": _OCTET}
+            registry, {"application/json": S.CheckRequest, "application/octet-stream": S.OCTET_BODY}
         ),
     )
     async def limits_check(
@@ -374,7 +377,8 @@ def create_app(
         responses=_ERRORS,
         tags=["limits"],
         openapi_extra=doc_body(
-            registry, {"application/json": S.ProjectRequest, "application/octet-stream": _OCTET}
+            registry,
+            {"application/json": S.ProjectRequest, "application/octet-stream": S.OCTET_BODY},
         ),
     )
     async def limits_project(
@@ -428,7 +432,7 @@ def create_app(
         session = await run_in_threadpool(
             build_any_session, req, set(req.model_fields_set), loaded, base_cfg
         )
-        store.add(session, getattr(request.state, "client", ""))
+        store.add(session, client_of(request))
         request.state.session = session.id
         from armtrack.config import config_to_dict
 
@@ -450,14 +454,14 @@ def create_app(
         responses=_ERRORS,
         tags=["sessions"],
     )
-    async def get_session(session_id: str) -> Response:
-        """Frames so far and the last pose."""
-        return json_response(store.get(session_id).info())
+    async def get_session(session_id: str, request: Request) -> Response:
+        """Frames so far and the last pose (404 for another client's session)."""
+        return json_response(store.get(session_id, client_of(request)).info())
 
     @app.delete("/v1/sessions/{session_id}", responses=_ERRORS, tags=["sessions"])
-    async def delete_session(session_id: str) -> Response:
+    async def delete_session(session_id: str, request: Request) -> Response:
         """Close a session (a frame being fitted finishes, its answer is still sent)."""
-        s = store.remove(session_id)
+        s = store.remove(session_id, client_of(request))
         return json_response({"deleted": s.id, "frames": s.frames})
 
     @app.post(
@@ -491,7 +495,7 @@ def create_app(
         turned into a cloud by stereo. ``frame`` is required and must increase: frames posted
         at the same time are fitted one after another, in the order they get the session.
         Answers the FramePose (NaN → null)."""
-        session = store.get(session_id)
+        session = store.get(session_id, client_of(request))
         media = media_type(request)
         frame_raw: Any = None
         T_raw: Any = None
@@ -582,19 +586,3 @@ def create_app(
 
     app.openapi = openapi  # type: ignore[method-assign]
     return app
-
-
-_DESCRIPTION = """\
-Joint-limit queries and stereo arm tracking over HTTP (armtrack).
-
-Conventions: quaternions (w, x, y, z), real part first; rotation matrices act on column vectors;
-positions in millimetres, world frame of tracker.cameras (Z up); angles in degrees in names
-ending _deg. Non-finite numbers are null. Every error is {"detail": message}.
-
-* `POST /v1/limits/check`, `POST /v1/limits/project`: batches of orientations, JSON or raw
-  little-endian floats (application/octet-stream + X-Shape, X-Dtype).
-* `POST /v1/sessions` → id; `POST /v1/sessions/{id}/frames` with a point cloud (JSON) or a
-  frame-set of images (multipart, one PNG/JPEG per camera, field name = camera name; or JSON
-  base64) and its `frame` number (required, increasing: concurrent requests arrive in any
-  order); `GET` / `DELETE /v1/sessions/{id}`.
-"""

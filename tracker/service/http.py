@@ -7,6 +7,7 @@ chunked upload as soon as it passes the limit); the rest are small helpers of
 
 from __future__ import annotations
 
+import asyncio
 import json
 from collections.abc import Awaitable, Callable, Mapping
 from typing import Any
@@ -21,6 +22,8 @@ from armtrack.tracker.service.parse import ServiceError
 
 __all__ = [
     "BodySizeLimit",
+    "BodyTimeout",
+    "client_of",
     "doc_body",
     "error_response",
     "format_validation",
@@ -120,6 +123,79 @@ class BodySizeLimit:
             await self._reply_413(send, f"more than {limit} bytes streamed", path)
 
 
+class _BodyTimedOut(Exception):
+    pass
+
+
+class BodyTimeout:
+    """ASGI middleware: 408 (and the connection closed) when a request's body has not fully
+    arrived ``timeout_s`` seconds after the app started reading it — a client that sends its
+    body slowly, or stops half-way, would otherwise hold its connection and its request's memory
+    for ever. The clock starts at the app's first read, so requests waiting for a session's lock
+    are not counted; reads after the body's end (waiting for a disconnect) are not limited.
+
+    Args:
+        app: the wrapped ASGI app.
+        timeout_s: seconds (``None``: no limit).
+    """
+
+    def __init__(self, app: _ASGI, timeout_s: float | None) -> None:
+        self.app, self.timeout_s = app, timeout_s
+
+    async def __call__(self, scope: dict[str, Any], receive: _ASGI, send: _ASGI) -> None:
+        if scope["type"] != "http" or self.timeout_s is None:
+            await self.app(scope, receive, send)
+            return
+        loop = asyncio.get_running_loop()
+        deadline: float | None = None
+        body_done = False
+        started = False
+
+        async def timed_receive() -> dict[str, Any]:
+            nonlocal deadline, body_done
+            if body_done:
+                return await receive()
+            if deadline is None:
+                deadline = loop.time() + float(self.timeout_s)  # type: ignore[arg-type]
+            try:
+                message = await asyncio.wait_for(receive(), max(deadline - loop.time(), 0.0))
+            except TimeoutError:
+                raise _BodyTimedOut from None
+            if message["type"] != "http.request" or not message.get("more_body", False):
+                body_done = True
+            return message
+
+        async def tracked_send(message: dict[str, Any]) -> None:
+            nonlocal started
+            if message["type"] == "http.response.start":
+                started = True
+            await send(message)
+
+        try:
+            await self.app(scope, timed_receive, tracked_send)
+        except _BodyTimedOut:
+            if started:
+                raise
+            body = json.dumps(
+                {
+                    "detail": f"request body not received within {self.timeout_s:g} s; send the "
+                    "whole body at once (or raise the server's body timeout)"
+                }
+            ).encode()
+            await send(
+                {
+                    "type": "http.response.start",
+                    "status": 408,
+                    "headers": [
+                        (b"content-type", b"application/json"),
+                        (b"content-length", str(len(body)).encode()),
+                        (b"connection", b"close"),
+                    ],
+                }
+            )
+            await send({"type": "http.response.body", "body": body})
+
+
 def json_response(content: Any, status: int = 200) -> Response:
     """A JSON response (:func:`orjson.dumps`: numpy arrays allowed; NaN and ±inf become ``null``)."""
     body = orjson.dumps(content, option=orjson.OPT_SERIALIZE_NUMPY)
@@ -128,6 +204,12 @@ def json_response(content: Any, status: int = 200) -> Response:
 
 def error_response(status: int, message: str) -> Response:
     return json_response({"detail": message}, status)
+
+
+def client_of(request: Request) -> str:
+    """The request's client identity (``token:NAME`` or ``addr:IP``, set by
+    :class:`armtrack.tracker.service.security.BearerAuth`): the owner of the sessions it opens."""
+    return str(getattr(request.state, "client", "") or "")
 
 
 def media_type(request: Request) -> str:

@@ -11,6 +11,8 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field
 
 __all__ = [
+    "DESCRIPTION",
+    "OCTET_BODY",
     "CheckRequest",
     "CheckResponse",
     "ErrorResponse",
@@ -294,3 +296,30 @@ class FrameResponse(BaseModel):
     pose: FramePoseModel | UpperFramePoseModel
     cloud_points: int = Field(description="Points in the frame's cloud (before arm selection).")
     timings_s: dict[str, float] = Field(description="decode, stereo, fit seconds in the server.")
+
+
+#: OpenAPI schema of the raw-float bodies of the limit queries.
+OCTET_BODY = {
+    "type": "string",
+    "format": "binary",
+    "description": "Raw little-endian floats, (N, 4) quaternions (w, x, y, z) or (N, 3, 3) "
+    "matrices, row-major; headers X-Shape (e.g. '10000,4') and X-Dtype (float32 default, "
+    "float64). Options as query parameters.",
+}
+
+
+#: The OpenAPI description of the service (``/docs``).
+DESCRIPTION = """\
+Joint-limit queries and stereo arm tracking over HTTP (armtrack).
+
+Conventions: quaternions (w, x, y, z), real part first; rotation matrices act on column vectors;
+positions in millimetres, world frame of tracker.cameras (Z up); angles in degrees in names
+ending _deg. Non-finite numbers are null. Every error is {"detail": message}.
+
+* `POST /v1/limits/check`, `POST /v1/limits/project`: batches of orientations, JSON or raw
+  little-endian floats (application/octet-stream + X-Shape, X-Dtype).
+* `POST /v1/sessions` → id; `POST /v1/sessions/{id}/frames` with a point cloud (JSON) or a
+  frame-set of images (multipart, one PNG/JPEG per camera, field name = camera name; or JSON
+  base64) and its `frame` number (required, increasing: concurrent requests arrive in any
+  order); `GET` / `DELETE /v1/sessions/{id}`.
+"""

@@ -419,6 +419,10 @@ class SessionStore:
     until the earliest idle session that would make room expires, else
     :data:`RETRY_BACKOFF_S`.
 
+    A session belongs to the client that opened it: :meth:`get` and :meth:`remove` given
+    another client's identity answer 404, as for an id never created (not 403, and not 410
+    after expiry: another client learns nothing of a session's existence).
+
     Args:
         max_sessions: open sessions in all.
         per_client: open sessions per client (``None``: ``max_sessions``).
@@ -450,7 +454,7 @@ class SessionStore:
         self.max_sessions, self.per_client = int(max_sessions), per
         self.ttl_s, self.idle_s, self.clock = float(ttl_s), float(idle_s), clock
         self._entries: dict[str, _Entry] = {}
-        self._expired: OrderedDict[str, str] = OrderedDict()
+        self._expired: OrderedDict[str, tuple[str, str]] = OrderedDict()  # id → (why, client)
         self._mutex = threading.Lock()
 
     def __len__(self) -> int:
@@ -469,8 +473,8 @@ class SessionStore:
         return None
 
     def _expire(self, session_id: str, why: str) -> None:
-        del self._entries[session_id]
-        self._expired[session_id] = why
+        e = self._entries.pop(session_id)
+        self._expired[session_id] = (why, e.client)
         while len(self._expired) > _EXPIRED_MEMORY:
             self._expired.popitem(last=False)
         log.info("session %s expired: %s", session_id, why)
@@ -522,16 +526,18 @@ class SessionStore:
                 )
             self._entries[session.id] = _Entry(session, client, now, now)
 
-    def _lookup(self, session_id: str, now: float) -> _Entry:
+    def _lookup(self, session_id: str, now: float, client: str | None) -> _Entry:
         e = self._entries.get(session_id)
         if e is not None:
             why = self._why_expired(e, now)
             if why is not None:
                 self._expire(session_id, why)
                 e = None
+        if e is not None and client is not None and e.client != client:
+            e = None  # another client's session: answered as if it did not exist
         if e is None:
-            why = self._expired.get(session_id)
-            if why is not None:
+            why, owner = self._expired.get(session_id, (None, None))
+            if why is not None and (client is None or owner == client):
                 raise ServiceError(
                     410,
                     f"session {session_id!r} has expired ({why}); create a new one with "
@@ -544,15 +550,19 @@ class SessionStore:
             )
         return e
 
-    def get(self, session_id: str) -> Session:
+    def get(self, session_id: str, client: str | None = None) -> Session:
         """The session, its idle clock restarted.
 
+        Args:
+            session_id: the id.
+            client: the asking client's identity (``None``: any; the app always passes it).
+
         Raises:
-            ServiceError: 404 unknown, 410 expired.
+            ServiceError: 404 unknown or another client's, 410 expired.
         """
         with self._mutex:
             now = self.clock()
-            e = self._lookup(session_id, now)
+            e = self._lookup(session_id, now, client)
             e.used = now
             return e.session
 
@@ -563,13 +573,13 @@ class SessionStore:
             if e is not None:
                 e.used = self.clock()
 
-    def remove(self, session_id: str) -> Session:
-        """Close a session.
+    def remove(self, session_id: str, client: str | None = None) -> Session:
+        """Close a session (``client`` as in :meth:`get`).
 
         Raises:
-            ServiceError: 404 unknown, 410 expired.
+            ServiceError: 404 unknown or another client's, 410 expired.
         """
         with self._mutex:
-            e = self._lookup(session_id, self.clock())
+            e = self._lookup(session_id, self.clock(), client)
             del self._entries[session_id]
             return e.session
