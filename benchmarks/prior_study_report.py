@@ -21,7 +21,7 @@ difficulty (the families, and the hidden twist of the ``trap`` family) per prior
 
 Usage::
 
-    python benchmarks/prior_study_report.py [RUNS] [--test-seed 1] [--out FILE.json]
+    python benchmarks/prior_study_report.py [RUNS] [--test-seed 1,2] [--out FILE.json]
         [--figure FILE.png]
 """
 
@@ -107,7 +107,9 @@ def _pose(d: dict) -> SimpleNamespace:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("runs", nargs="?", default=str(REPO / "results" / "batch" / "prior_study"))
-    ap.add_argument("--test-seed", default="1", help="suite seed of the reported family")
+    ap.add_argument(
+        "--test-seed", default="1,2", help="suite seeds of the reported family, comma-separated"
+    )
     ap.add_argument("--resamples", type=int, default=10000)
     ap.add_argument("--out", default=str(REPO / "results" / "prior_study.json"))
     ap.add_argument(
@@ -127,7 +129,8 @@ def main() -> None:
             k.removeprefix("suite."): v for k, v in r.items() if k.startswith("suite.")
         }
     settings = sorted({s for _, s in per})
-    test = sorted(sc for sc, m in meta.items() if m.get("seed") == args.test_seed)
+    test_seeds = {t.strip() for t in args.test_seed.split(",")}
+    test = sorted(sc for sc, m in meta.items() if m.get("seed") in test_seeds)
     train = sorted(sc for sc in meta if sc not in test)
     out: dict[str, object] = {
         "runs": str(runs),

@@ -10,12 +10,13 @@
 #
 # Training and reported scenes, by seed: seed 0 (trap_tw100_el60_s0, ordinary_s0) is the
 # training family — a prior's settings (weights, margins) may be chosen on it, one trap to fix
-# and one ordinary motion not to spoil; report only seed 1 (the other nine: traps of 60° and
-# 140° of hidden twist, edge, ordinary, occluded, fast, two_cameras, noisy, lost). The tags of
+# and one ordinary motion not to spoil; report only seeds 1 and 2 (the other eleven: traps of
+# 60° and 140° of hidden twist, edge, ordinary, occluded, fast, two_cameras, noisy, lost; and
+# a third ordinary motion and trap, seed 2, added unseen after a fix diagnosed on seed 1). The tags of
 # every scene (summary.csv columns suite.family, suite.straight_twist_deg, suite.cameras, …)
 # let the report group the runs by difficulty.
 #
-# Size: 11 scenes × 7 settings = 77 runs (plus 1 limits fit, 11 renders, 11 cloud sets; 100
+# Size: 13 scenes × 7 settings = 91 runs (plus 1 limits fit, 13 renders, 13 cloud sets; 118
 # tasks), 390 frames per setting (ten scenes of 36 frames, fast 30). At about 5 frames/s a run
 # of 36 frames takes ~14 s: ~18 min of tracking, plus the one-off size calibration (~40 s per
 # scene, shared by its settings: ~7 min), renders (~0.45 s a frame: ~3 min) and clouds
@@ -31,6 +32,9 @@ generate:
     - {family: ordinary, seeds: [0, 1]}
     # reported (seed 1)
     - {family: trap, seeds: [1], params: {straight_twist_deg: [60, 140], elevation_deg: [60]}}
+    # reported (seed 2): added after a failure was diagnosed on ordinary_s1, never looked at
+    - {family: ordinary, seeds: [2]}
+    - {family: trap, seeds: [2], params: {straight_twist_deg: [100], elevation_deg: [60]}}
     - {family: edge, seeds: [1]}
     - {family: occluded, seeds: [1]}
     - {family: fast, seeds: [1]}

@@ -255,8 +255,8 @@ def test_suite_mistakes_in_an_experiment_are_config_errors(tmp_path: Path) -> No
 def test_prior_study_loads_and_plans() -> None:
     plan = plan_experiment(load_experiment(STUDY), STUDY)
     kinds = [t.kind for t in plan.tasks]
-    assert (kinds.count("limits"), kinds.count("render"), kinds.count("clouds")) == (1, 11, 11)
-    assert len(plan.runs) == 77
+    assert (kinds.count("limits"), kinds.count("render"), kinds.count("clouds")) == (1, 13, 13)
+    assert len(plan.runs) == 91
     settings = {r.label["setting"] for r in plan.runs}
     assert settings == {"guided", "paper", "cone", "box", "nn", "ranges_only", "no_limits"}
     assert {r.label["suite.family"] for r in plan.runs} == set(FAMILIES)
