@@ -106,7 +106,7 @@ class Server:
         self.cmd = [
             sys.executable,
             "-c",
-            "from tracker.cli import main; main()",
+            "from armtrack.cli import main; main()",
             "serve",
             "--port",
             str(self.port),

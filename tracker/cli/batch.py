@@ -165,7 +165,12 @@ def batch(
         if p.suffix in (".md", ".html"):
             typer.echo(f"report: {p}")
     if result.runs_failed and not only_failed:
-        typer.echo("re-run the failed ones with --only-failed (after fixing the cause)", err=True)
+        typer.echo(
+            "a plain re-run retries the failures of the machine (a killed worker, a full disk) "
+            "and those whose inputs changed; re-run the others with --only-failed (after "
+            "fixing the cause)",
+            err=True,
+        )
 
 
 def report(

@@ -143,6 +143,15 @@ def serve(
             min=0.001,
         ),
     ] = None,
+    body_timeout_s: Annotated[
+        float,
+        typer.Option(
+            "--body-timeout-s",
+            help="A request whose body has not arrived within this many seconds of being read "
+            "answers 408.",
+            min=0.001,
+        ),
+    ] = 60.0,
     shutdown_timeout_s: Annotated[
         float,
         typer.Option(
@@ -185,6 +194,7 @@ def serve(
             max_limits_bytes=None if max_limits_mb is None else _mib(max_limits_mb),
             max_session_bytes=min(_mib(max_session_mb), _mib(max_request_mb)),
             fit_timeout_s=fit_timeout_s,
+            body_timeout_s=body_timeout_s,
         )
     import uvicorn
 
