@@ -90,6 +90,35 @@ def test_no_background_left_intact(rig) -> None:
     assert not any(p.removed for p in res.planes)  # the torso's planes are too near the centre
 
 
+def test_a_flat_side_of_the_body_is_not_a_wall(rig) -> None:
+    """A flat vertical patch 300 × 600 mm, 450 mm from the centre on the far side from the
+    cameras (as the flank of a body standing off the volume's centre, with an arm hanging along
+    it, is in the prior suite's traps) passes the floor/wall guards but spans far less than a
+    wall: it is kept (``narrow``), where without the extent guard it and everything behind it
+    would go. A real wall (the synthetic one) is still removed."""
+    rng = np.random.default_rng(5)
+    body_pts = _body(rng)
+    centre = volume_centre(rig)
+    side = np.stack(
+        [
+            rng.uniform(centre[0] - 150, centre[0] + 150, 1500),
+            np.full(1500, centre[1] - 450.0),
+            rng.uniform(centre[2] - 300, centre[2] + 300, 1500),
+        ],
+        1,
+    ) + rng.normal(0, 3, (1500, 3))
+    pts = np.concatenate([body_pts, side])
+    res = remove_background(pts, rig)
+    assert res.kept.mean() >= 0.99, res.counts
+    assert any(p.kind == "narrow" for p in res.planes), res.planes
+    loose = remove_background(pts, rig, SegmentConfig(min_plane_extent_mm=0.0))
+    assert any(p.kind == "wall" and p.removed for p in loose.planes), loose.planes
+    assert loose.kept[len(body_pts) :].mean() < 0.05
+    walls = remove_background(np.concatenate([pts, _background(rng, 5.0)]), rig)
+    assert any(p.kind == "wall" and p.removed for p in walls.planes)
+    assert walls.kept[len(body_pts) : len(pts)].mean() >= 0.99
+
+
 def test_rendered_upper_scene_with_background(rig) -> None:
     from armtrack.tracker.sensing.pointcloud import frame_point_cloud
     from armtrack.tracker.sensing.stereo import StereoConfig

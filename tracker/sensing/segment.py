@@ -96,6 +96,11 @@ class SegmentConfig:
     camera (the torso's front passes close to the centre, so it is never removed)."""
     plane_margin_mm: NonNeg = 150.0
     """Points up to this far in front of a removed plane (toward the centre) go with it."""
+    min_plane_extent_mm: NonNeg = 1000.0
+    """A removed plane's inliers span at least this much in both directions within the plane
+    (5th–95th percentile): a floor or a wall fills the view, while the flat side of a body
+    (the flank with an arm hanging along it, well off the volume's centre) spans well under a
+    metre across (0: no such guard)."""
     clusters: bool = True
     """Keep only the body's cluster(s) near the centre."""
     cluster_eps_mm: Pos = 50.0
@@ -133,7 +138,8 @@ class Plane:
         offset_mm: plane offset, mm.
         inliers: RANSAC inliers.
         removed: whether it passed the guards and was removed.
-        kind: ``floor``, ``wall``, or why it was kept (``tilted``, ``small``, ``near``).
+        kind: ``floor``, ``wall``, or why it was kept (``tilted``, ``small``, ``near``,
+            ``narrow``: its inliers span less than ``min_plane_extent_mm`` across).
     """
 
     normal: tuple[float, float, float]
@@ -308,6 +314,16 @@ def _judge_plane(
     return kind
 
 
+def _extent(inliers: np.ndarray, normal: np.ndarray) -> float:
+    """The smaller in-plane span (mm) of a plane's inliers ``(n, 3)``: 5th to 95th percentile
+    along each principal direction of the inliers within the plane."""
+    p = inliers - inliers.mean(axis=0)
+    p = p - np.outer(p @ normal, normal)  # onto the plane
+    _, _, vt = np.linalg.svd(p, full_matrices=False)
+    spans = [np.subtract(*np.percentile(p @ vt[i], [95, 5])) for i in range(2)]
+    return float(min(spans))
+
+
 def _dbscan(pts: np.ndarray, cfg: SegmentConfig) -> np.ndarray:
     """open3d's DBSCAN labels ``(N,)`` (-1 noise) of ``pts (N, 3)``, on the centroids of a
     ``cluster_voxel_mm`` grid (each point takes its voxel's label) unless that is 0."""
@@ -387,6 +403,8 @@ def remove_background(
                 normal, offset = -normal, -offset
             inl = cand[np.asarray(inl, dtype=np.int64)]
             kind = _judge_plane(normal, offset, len(inl), n_volume, centre, cams, cfg)
+            if kind in ("floor", "wall") and _extent(sub[inl], normal) < cfg.min_plane_extent_mm:
+                kind = "narrow"
             removed = kind in ("floor", "wall")
             if removed:
                 gone = (sub @ normal + offset) < cfg.plane_margin_mm
