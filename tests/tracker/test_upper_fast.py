@@ -1,6 +1,7 @@
 """The fit's fast paths pinned to their references: the compiled nearest-part kernel against
 ``part_distances`` with autograd, the compiled kinematics against ``forward_upper_body`` and
-``part_shapes``, the closed-form frame velocities against central differences of the kinematics,
+``part_shapes``, the closed-form frame velocities (and their compiled version) against central differences of
+the kinematics,
 the rigid-motion Jacobian against forward-mode autograd through the whole objective, and the
 model → data samples moved as rigid templates against ``surface_samples`` posed afresh."""
 
@@ -28,7 +29,7 @@ from armtrack.tracker.fitting.upper_kinematics import (
     unpack_params,
 )
 from armtrack.tracker.fitting.upper_objective import _Objective
-from armtrack.tracker.fitting.upper_pose_kernel import fast_pose, fast_pose_applies
+from armtrack.tracker.fitting.upper_pose_kernel import fast_pose, fast_pose_applies, fast_twists
 from armtrack.tracker.fitting.upper_surface import (
     part_distances,
     part_frames,
@@ -230,3 +231,6 @@ def test_frame_twists_match_central_differences(shoulders_off: bool) -> None:
     want = torch.cat((omega, (op - om) / (2 * h)), -1)
     assert got.shape == (3, N_DOF, 7, 6)
     assert float((got - want).abs().max()) < 1e-6 * float(want.abs().max())
+    # the compiled twists (the fit's float64 CPU path) are the closed form's to rounding
+    fast = fast_twists(x, fast_pose(x, ref, as_size_tensor(SIZES))[1])
+    assert float((fast - got).abs().max()) < 1e-12 * float(got.abs().max())

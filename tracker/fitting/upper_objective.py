@@ -28,7 +28,7 @@ from armtrack.tracker.fitting.upper_kinematics import (
     frame_twists,
     unpack_params,
 )
-from armtrack.tracker.fitting.upper_pose_kernel import fast_pose, fast_pose_applies
+from armtrack.tracker.fitting.upper_pose_kernel import fast_pose, fast_pose_applies, fast_twists
 from armtrack.tracker.fitting.upper_surface import (
     PART_FRAME,
     PartShapes,
@@ -175,12 +175,20 @@ class _Objective:
         self.use_m2d = cfg.model_to_data_weight > 0 and points.shape[0] > 0
         self._tree: cKDTree | None = None
         self._template: tuple[torch.Tensor, ...] | None = None
+        self._posed_samples: tuple[UpperBodyPose, tuple[torch.Tensor, ...]] | None = None
 
     def _samples(self, pose: UpperBodyPose) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """The model → data samples at ``pose``: points and normals ``(B, M, 3)``, part ids
         ``(M,)``. Samples ride rigidly on their part's frame, so with the sizes fixed they are
         :func:`surface_samples` once, kept in frame coordinates and moved with the frames; with
         sizes that require grad (calibration) :func:`surface_samples` itself."""
+        if self._posed_samples is not None and self._posed_samples[0] is pose:
+            return self._posed_samples[1]  # the same pose again (pairs, then the Jacobian)
+        out = self._samples_at(pose)
+        self._posed_samples = (pose, out)
+        return out
+
+    def _samples_at(self, pose: UpperBodyPose) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         density = self.cfg.model_samples_density
         if self.sizes.requires_grad:
             ss = surface_samples(pose, density, exposed=False)
@@ -213,10 +221,10 @@ class _Objective:
         return params, forward_upper_body(params, self.sizes), None
 
     def _nearest(self, s: torch.Tensor) -> torch.Tensor:
-        """Index ``(B, M)`` of the nearest cloud point of each sample ``s (B, M, 3)``: a KD-tree
+        """Index ``(...)`` of the nearest cloud point of each sample ``s (..., 3)``: a KD-tree
         of the cloud on the CPU (built once per frame), a brute-force search on other devices."""
         if s.device.type != "cpu":
-            return torch.cdist(s, self.points[None].expand(s.shape[0], -1, -1)).argmin(-1)
+            return torch.cdist(s.reshape(-1, 3), self.points).argmin(-1).reshape(s.shape[:-1])
         if self._tree is None:
             self._tree = cKDTree(self.points.detach().numpy())
         _, idx = self._tree.query(s.detach().reshape(-1, 3).numpy())
@@ -243,7 +251,10 @@ class _Objective:
                 to_cam = self.viewpoints[None, None] - s[..., None, :]
                 cos = (n[..., None, :] * to_cam).sum(-1) / torch.linalg.vector_norm(to_cam, dim=-1)
                 used = used & (cos.amax(-1) > self.cfg.visible_cos)
-            nearest = self._nearest(s)
+            # only the used samples' pairs count (the others weigh 0): query those alone
+            nearest = torch.zeros(used.shape, dtype=torch.int64, device=s.device)
+            if bool(used.any()):
+                nearest[used] = self._nearest(s[used])
         return _Association(nearest, used.to(s.dtype))
 
     def residuals(
@@ -381,8 +392,11 @@ class _Objective:
         with torch.no_grad():
             params, pose, shapes = self.posed(x, ref) if posed is None else posed
             origin = part_frames(pose)[1]  # (B, 7, 3)
-        delta = x.detach()[:, 6:].reshape(B, 2, 5)[..., :3]
-        twists = frame_twists(params.detach(), pose, delta).to(x.dtype)  # (B, 16, 7, 6)
+        if fast_pose_applies(x, self.sizes):
+            twists = fast_twists(x, pose)  # (B, 16, 7, 6)
+        else:
+            delta = x.detach()[:, 6:].reshape(B, 2, 5)[..., :3]
+            twists = frame_twists(params.detach(), pose, delta).to(x.dtype)
         res: dict[str, torch.Tensor] = dict.fromkeys(TERM_NAMES, x.new_zeros(B, 0))
         blocks = []
 

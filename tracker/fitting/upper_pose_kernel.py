@@ -25,7 +25,7 @@ from armtrack.tracker.fitting.upper_body import size_index
 from armtrack.tracker.fitting.upper_kinematics import N_DOF, UpperBodyParams, UpperBodyPose
 from armtrack.tracker.fitting.upper_surface import PartShapes
 
-__all__ = ["fast_pose", "fast_pose_applies"]
+__all__ = ["fast_pose", "fast_pose_applies", "fast_twists"]
 
 #: Size-vector entries the kernel reads, in the order of its ``idx`` argument.
 _NAMES = (
@@ -164,6 +164,109 @@ def _kernel(x, ref, s, idx, T, joints, rots, q_out, cap_a, cap_b, torso_c):  # t
                 cap_b[b, 3 + 2 * side, i] = joints[b, side, 1, i]
                 cap_a[b, 4 + 2 * side, i] = joints[b, side, 1, i]
                 cap_b[b, 4 + 2 * side, i] = joints[b, side, 2, i]
+
+
+@numba.njit(cache=True)
+def _twists_kernel(x, T, joints, rots, out):  # type: ignore[no-untyped-def]
+    """:func:`~armtrack.tracker.fitting.upper_kinematics.frame_twists` of ``B`` packed vectors
+    posed as ``T (B, 4, 4)``, ``joints (B, 2, 4, 3)``, ``rots (B, 2, 3, 3, 3)`` into
+    ``out (B, 16, 7, 6)`` (zeroed here)."""
+    B = x.shape[0]
+    om = np.zeros((16, 7, 3))
+    pv = np.zeros((16, 7, 3))
+    org = np.empty((7, 3))
+    K = np.empty((3, 3))
+    for b in range(B):
+        om[:] = 0.0
+        pv[:] = 0.0
+        for i in range(3):
+            org[0, i] = T[b, i, 3]
+            for side in range(2):
+                org[1 + 3 * side, i] = joints[b, side, 0, i]
+                org[2 + 3 * side, i] = joints[b, side, 1, i]
+                org[3 + 3 * side, i] = joints[b, side, 3, i]
+        # the thorax's rotation vector: SO(3)'s left Jacobian, I + a K + b K², K = [r]×
+        rx, ry, rz = x[b, 0], x[b, 1], x[b, 2]
+        th2 = rx * rx + ry * ry + rz * rz
+        th = math.sqrt(th2)
+        if th < 1e-4:
+            a, c = 0.5 - th2 / 24.0, 1.0 / 6.0 - th2 / 120.0
+        else:
+            a, c = (1.0 - math.cos(th)) / th2, (th - math.sin(th)) / (th2 * th)
+        K[0, 0], K[0, 1], K[0, 2] = 0.0, -rz, ry
+        K[1, 0], K[1, 1], K[1, 2] = rz, 0.0, -rx
+        K[2, 0], K[2, 1], K[2, 2] = -ry, rx, 0.0
+        for i in range(3):
+            for k in range(3):
+                kk = 0.0
+                for m in range(3):
+                    kk += K[i, m] * K[m, k]
+                v = (1.0 if i == k else 0.0) + a * K[i, k] + c * kk
+                for f in range(7):
+                    om[k, f, i] = v
+                    pv[k, f, i] = org[0, i]
+        for side in range(2):
+            sgn = 1.0 if side == 0 else -1.0
+            k0, f = 6 + 5 * side, 1 + 3 * side
+            hx, hy, hz = 0.5 * x[b, k0], 0.5 * x[b, k0 + 1], 0.5 * x[b, k0 + 2]
+            n = 1.0 + hx * hx + hy * hy + hz * hz
+            # W = (I − [h]×) / n: body rates of q_ref ⊗ (1, h) / |·| per unit of δ
+            W00, W01, W02 = 1.0 / n, hz / n, -hy / n
+            W10, W11, W12 = -hz / n, 1.0 / n, hx / n
+            W20, W21, W22 = hy / n, -hx / n, 1.0 / n
+            for i in range(3):
+                u0 = rots[b, side, 0, i, 0]
+                u1 = rots[b, side, 0, i, 1]
+                u2 = rots[b, side, 0, i, 2]  # mirrored: a1, a2 negated, the lateral a3 not
+                u0, u1 = u0 * sgn, u1 * sgn
+                w0 = u0 * W00 + u1 * W10 + u2 * W20
+                w1 = u0 * W01 + u1 * W11 + u2 * W21
+                w2 = u0 * W02 + u1 * W12 + u2 * W22
+                for g in range(f, f + 3):
+                    om[k0, g, i], om[k0 + 1, g, i], om[k0 + 2, g, i] = w0, w1, w2
+                    pv[k0, g, i] = joints[b, side, 0, i]
+                    pv[k0 + 1, g, i] = joints[b, side, 0, i]
+                    pv[k0 + 2, g, i] = joints[b, side, 0, i]
+                e = sgn * rots[b, side, 0, i, 1]  # the elbow's hinge a2
+                for g in range(f + 1, f + 3):
+                    om[k0 + 3, g, i] = e
+                    pv[k0 + 3, g, i] = joints[b, side, 1, i]
+                om[k0 + 4, f + 2, i] = -sgn * rots[b, side, 1, i, 0]  # about the forearm
+                pv[k0 + 4, f + 2, i] = joints[b, side, 2, i]
+        for k in range(16):
+            for g in range(7):
+                w0, w1, w2 = om[k, g, 0], om[k, g, 1], om[k, g, 2]
+                d0 = org[g, 0] - pv[k, g, 0]
+                d1 = org[g, 1] - pv[k, g, 1]
+                d2 = org[g, 2] - pv[k, g, 2]
+                out[b, k, g, 0], out[b, k, g, 1], out[b, k, g, 2] = w0, w1, w2
+                if 3 <= k < 6:
+                    out[b, k, g, 3] = 1.0 if k == 3 else 0.0
+                    out[b, k, g, 4] = 1.0 if k == 4 else 0.0
+                    out[b, k, g, 5] = 1.0 if k == 5 else 0.0
+                else:
+                    out[b, k, g, 3] = w1 * d2 - w2 * d1
+                    out[b, k, g, 4] = w2 * d0 - w0 * d2
+                    out[b, k, g, 5] = w0 * d1 - w1 * d0
+
+
+def fast_twists(x: torch.Tensor, pose: UpperBodyPose) -> torch.Tensor:
+    """:func:`~armtrack.tracker.fitting.upper_kinematics.frame_twists` ``(B, 16, 7, 6)`` of
+    packed vectors ``x (B, 16)`` (their shoulder increments included) and the body posed at
+    them, by a compiled kernel (float64, CPU; pinned to the reference by the tests)."""
+    xn = np.ascontiguousarray(x.detach().numpy().reshape(-1, N_DOF))
+    B = xn.shape[0]
+    joints = torch.stack((pose.shoulder_mm, pose.elbow_mm, pose.wrist_mm, pose.hand_mm), -2)
+    rots = torch.stack((pose.R_world_upper, pose.R_world_fore, pose.R_world_hand), -3)
+    out = np.empty((B, N_DOF, 7, 6))
+    _twists_kernel(
+        xn,
+        np.ascontiguousarray(pose.T_world_thorax.detach().expand(B, 4, 4).numpy()),
+        np.ascontiguousarray(joints.detach().expand(B, 2, 4, 3).numpy()),
+        np.ascontiguousarray(rots.detach().expand(B, 2, 3, 3, 3).numpy()),
+        out,
+    )
+    return torch.from_numpy(out)
 
 
 def fast_pose_applies(x: torch.Tensor, sizes: torch.Tensor) -> bool:

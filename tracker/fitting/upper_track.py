@@ -59,6 +59,7 @@ from armtrack.limits.rotations import (
 )
 from armtrack.tracker.fitting.arm_fit import search_grid
 from armtrack.tracker.fitting.upper_body import UpperBodySizes, as_size_tensor, size_index
+from armtrack.tracker.fitting.upper_distance_kernel import nearest_part_distances
 from armtrack.tracker.fitting.upper_fit import (
     UpperFitConfig,
     UpperFitResult,
@@ -71,7 +72,6 @@ from armtrack.tracker.fitting.upper_kinematics import (
     UpperBodyParams,
     forward_upper_body,
 )
-from armtrack.tracker.fitting.upper_surface import surface_distance
 
 __all__ = [
     "FRAME_STATUSES",
@@ -431,7 +431,7 @@ class UpperBodyTracker:
 
     def _unexplained(self, pts: torch.Tensor, res: UpperFitResult, i: int) -> float:
         with torch.no_grad():
-            d = surface_distance(pts, res.pose[i : i + 1])[0]
+            d = nearest_part_distances(pts, res.pose[i : i + 1])[0][0]
         return float((d.abs() > self.cfg.lost_distance_mm).double().mean())
 
     def _warm(self, pts: torch.Tensor) -> tuple[UpperFitResult, int]:
