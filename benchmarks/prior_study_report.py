@@ -64,7 +64,7 @@ def _bootstrap(
 
 def _frame_errors(runs: Path, row: dict[str, str]) -> dict[str, np.ndarray]:
     """Per-frame flags and errors of one run (both arms pooled as ``(F, 2)``)."""
-    from armtrack.tracker.fitting.upper_metrics import per_frame_errors
+    from armtrack.tracker.fitting.upper_metrics import EXCLUDED_STATUS, per_frame_errors
     from armtrack.tracker.stages.upper_track import estimate_track, truth_track
     from armtrack.tracker.synthetic.scene_dir import SceneDir
 
@@ -76,7 +76,7 @@ def _frame_errors(runs: Path, row: dict[str, str]) -> dict[str, np.ndarray]:
     est = estimate_track([_pose(f) for f in frames])
     truth, _ = truth_track(scene, [f["frame"] for f in frames])
     e = per_frame_errors(est, truth)
-    keep = status != "lost"
+    keep = ~np.isin(status, EXCLUDED_STATUS)
     inverted = (e["inverted"] > 0).any(axis=1) & keep
     twist = e["twist_deg"]
     wrong_twist = np.where(np.isfinite(twist), twist > CORRECT_TWIST_DEG, False).any(axis=1)

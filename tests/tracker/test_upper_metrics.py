@@ -132,6 +132,11 @@ def test_nan_rows_and_lost_frames_are_ignored() -> None:
     assert m["arms"]["right"]["shoulder_deg"]["frames"] == F - 2
     assert m["status"] == {"ok": F - 1, "lost": 1} and m["frames_scored"] == F - 1
     json.dumps(m, allow_nan=False)
+    # a no_data frame carries the last pose (finite, wrong): left out as well, counted
+    carried = upper_body_metrics(est, truth, status=["ok", "no_data"] + ["ok"] * (F - 2))
+    assert carried["status"] == {"ok": F - 1, "no_data": 1} and carried["frames_scored"] == F - 1
+    assert carried["mpjpe_mm"]["frames"] == F - 1
+    assert upper_body_metrics(est, truth)["mpjpe_mm"]["frames"] == F
     # no frame at all: summaries are None, not NaN
     empty = upper_body_metrics(est_nan, truth_nan, status=["lost"] * F)
     assert empty["mpjpe_mm"]["mean"] is None and empty["arms"]["left"]["half_turn"]["rate"] is None

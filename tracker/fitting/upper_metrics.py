@@ -23,7 +23,8 @@ in :data:`~armtrack.tracker.fitting.upper_kinematics.JOINT_NAMES` order, shoulde
   ``100 (est − true) / true`` in %, and the largest absolute one;
 * ``status``: frames per status string (``ok``, ``lost``, …).
 
-Frames whose status is in ``excluded_status`` (default ``lost``) are left out of every error and
+Frames whose status is in ``excluded_status`` (default :data:`EXCLUDED_STATUS`: ``lost`` and
+``no_data``, the frames without a fitted pose of their own) are left out of every error and
 rate (they are counted in ``status``). Each error is summarised by :func:`summarise` (``frames``,
 ``mean``, ``median``, ``p95``, ``max``; ``None`` where no frame counts), so the dict is JSON-ready.
 
@@ -50,6 +51,7 @@ from armtrack.tracker.fitting.upper_kinematics import SIDES, UpperBodyParams, Up
 
 __all__ = [
     "BACKWARDS_ELBOW_DEG",
+    "EXCLUDED_STATUS",
     "HALF_TURN_DEG",
     "OBSERVABLE_FLEXION_DEG",
     "UpperBodyTrack",
@@ -65,6 +67,9 @@ OBSERVABLE_FLEXION_DEG = 30.0
 HALF_TURN_DEG = 90.0
 #: A fitted elbow flexion below this (degrees) is a backwards elbow.
 BACKWARDS_ELBOW_DEG = -10.0
+#: Frame statuses left out of every error and rate: ``lost`` (no pose explains the data) and
+#: ``no_data`` (too few points: the last pose is carried, not fitted).
+EXCLUDED_STATUS = ("lost", "no_data")
 
 _SHAPES = {
     "joints_mm": (6, 3),
@@ -287,7 +292,7 @@ def upper_body_metrics(
     status: Sequence[str] | None = None,
     est_sizes: UpperBodySizes | Mapping[str, float] | None = None,
     true_sizes: UpperBodySizes | Mapping[str, float] | None = None,
-    excluded_status: Sequence[str] = ("lost",),
+    excluded_status: Sequence[str] = EXCLUDED_STATUS,
 ) -> dict[str, object]:
     """The metrics of a tracked sequence as a JSON-friendly dict (the module docstring defines them).
 
