@@ -1,8 +1,8 @@
 # Which shoulder prior fixes the upper-body tracker's failures, and what does each cost on
 # motion that needs no fixing? (armtrack batch configs/experiments/prior_study.yaml -o RUNS)
 #
-# Eleven scenes of controlled difficulty from the prior suite (tracker/synthetic/prior_suite.py:
-# trap, edge, ordinary, occluded, fast, two_cameras, noisy, lost), every true motion inside the
+# Fifteen scenes of controlled difficulty from the prior suite (tracker/synthetic/prior_suite.py:
+# trap, edge, ordinary, occluded, fast, two_cameras, sparse, noisy at two levels, lost), every true motion inside the
 # default synthetic subject's range, so a correct prior never has to fight the truth. Each is
 # tracked from images alone with seven settings: the learned guided model fitted on the same
 # synthetic subject (guided), the baselines paper / cone / box / nn, the elbow and pronation
@@ -10,17 +10,14 @@
 #
 # Training and reported scenes, by seed: seed 0 (trap_tw100_el60_s0, ordinary_s0) is the
 # training family — a prior's settings (weights, margins) may be chosen on it, one trap to fix
-# and one ordinary motion not to spoil; report only seeds 1 and 2 (the other eleven: traps of
-# 60° and 140° of hidden twist, edge, ordinary, occluded, fast, two_cameras, noisy, lost; and
-# a third ordinary motion and trap, seed 2, added unseen after a fix diagnosed on seed 1). The tags of
-# every scene (summary.csv columns suite.family, suite.straight_twist_deg, suite.cameras, …)
-# let the report group the runs by difficulty.
+# and one ordinary motion not to spoil; report only seeds 1 and 2 (the other thirteen: traps of
+# 60° and 140° of hidden twist, edge, ordinary, occluded, fast, two_cameras, sparse, noisy at 3
+# and 6 grey levels, lost; and a third ordinary motion and trap, seed 2, added unseen after a
+# fix diagnosed on seed 1). The tags of every scene (summary.csv columns suite.family,
+# suite.straight_twist_deg, suite.cameras, …) let the report group the runs by difficulty.
 #
-# Size: 13 scenes × 7 settings = 91 runs (plus 1 limits fit, 13 renders, 13 cloud sets; 118
-# tasks), 390 frames per setting (ten scenes of 36 frames, fast 30). At about 5 frames/s a run
-# of 36 frames takes ~14 s: ~18 min of tracking, plus the one-off size calibration (~40 s per
-# scene, shared by its settings: ~7 min), renders (~0.45 s a frame: ~3 min) and clouds
-# (~0.35 s a frame: ~2 min) — about 30 min on one worker, under 10 min on four (-j 4).
+# Size: 15 scenes × 7 settings = 105 runs (plus 1 limits fit, 15 renders, 15 cloud sets; 136
+# tasks), 36 frames a scene (fast 30). Measured on 2 workers (2 cores): about 15 min.
 name: prior_study
 description: Shoulder priors (guided, paper, cone, box, nn, ranges only, none) on the prior suite's scenes of controlled difficulty.
 body: upper
@@ -39,7 +36,8 @@ generate:
     - {family: occluded, seeds: [1]}
     - {family: fast, seeds: [1]}
     - {family: two_cameras, seeds: [1]}
-    - {family: noisy, seeds: [1]}
+    - {family: sparse, seeds: [1]}
+    - {family: noisy, seeds: [1], params: {noise_sigma: [3, 6]}}
     - {family: lost, seeds: [1]}
 base_set: {figures: false}
 settings:

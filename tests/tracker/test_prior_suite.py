@@ -31,7 +31,8 @@ from armtrack.tracker.synthetic.upper_scene import UpperScene, upper_scene_from_
 
 REPO = Path(__file__).resolve().parents[2]
 STUDY = REPO / "configs" / "experiments" / "prior_study.yaml"
-TRAPS = ("trap", "fast", "two_cameras", "noisy", "lost")  # the families built on the twist trap
+#: The families built on the twist trap.
+TRAPS = ("trap", "fast", "two_cameras", "sparse", "noisy", "lost")
 
 
 def _scene(mapping: dict[str, Any], rig: str | None = None) -> UpperScene:
@@ -51,7 +52,8 @@ def test_every_family_validates_and_stays_inside_the_subject(family: str, seed: 
     scene = _scene(FAMILIES[family](seed=seed))
     c = scene.config
     assert 30 <= c.n_frames <= 40 and c.seed == seed
-    assert all((cam.width, cam.height) == (640, 480) for cam in scene.rig.cameras)
+    size = (320, 240) if family == "sparse" else (640, 480)
+    assert all((cam.width, cam.height) == size for cam in scene.rig.cameras)
     pose = scene.pose()
     subject = SyntheticSubject()
     for side in ("right", "left"):
@@ -112,6 +114,18 @@ def test_two_cameras_scene_has_one_stereo_pair() -> None:
     for cam in scene.rig.cameras:
         assert np.allclose(cam.K, default[cam.name].K)
         assert np.allclose(cam.T_world_cam, default[cam.name].T_world_cam)
+
+
+def test_sparse_scene_is_the_default_rig_at_half_resolution() -> None:
+    """Same cameras, poses and field of view as the default rig, a quarter of the pixels."""
+    scene = _scene(prior_suite.sparse(seed=1))
+    default = _scene(prior_suite.trap(seed=1)).rig
+    assert scene.rig.names == default.names and scene.rig.pairs == default.pairs
+    for cam in scene.rig.cameras:
+        ref = default[cam.name]
+        assert (cam.width, cam.height) == (ref.width // 2, ref.height // 2)
+        assert np.allclose(cam.K[:2, :2], ref.K[:2, :2] / 2)
+        assert np.allclose(cam.T_world_cam, ref.T_world_cam)
 
 
 def test_lost_body_leaves_every_view_for_its_frames() -> None:
@@ -255,8 +269,8 @@ def test_suite_mistakes_in_an_experiment_are_config_errors(tmp_path: Path) -> No
 def test_prior_study_loads_and_plans() -> None:
     plan = plan_experiment(load_experiment(STUDY), STUDY)
     kinds = [t.kind for t in plan.tasks]
-    assert (kinds.count("limits"), kinds.count("render"), kinds.count("clouds")) == (1, 13, 13)
-    assert len(plan.runs) == 91
+    assert (kinds.count("limits"), kinds.count("render"), kinds.count("clouds")) == (1, 15, 15)
+    assert len(plan.runs) == 105
     settings = {r.label["setting"] for r in plan.runs}
     assert settings == {"guided", "paper", "cone", "box", "nn", "ranges_only", "no_limits"}
     assert {r.label["suite.family"] for r in plan.runs} == set(FAMILIES)

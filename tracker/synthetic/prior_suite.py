@@ -1,3 +1,4 @@
+# size: the suite is one catalogue — nine families, their shared motion checks and the expander.
 """A benchmark suite for shoulder priors: upper-body scenes of controlled difficulty.
 
 Each family is a function ``family(**params, seed=0, name=None) -> mapping`` returning an
@@ -34,6 +35,8 @@ fast        a trap played ``speedup`` times faster (large inter-frame motion) �
 two_cameras a trap seen by one stereo pair (``configs/rigs/two_cameras.yaml``) — thinner
             clouds, more ambiguity for the prior to resolve.
 noisy       a trap with ``noise_sigma`` grey levels of sensor noise — noisier clouds.
+sparse      a trap seen by the four cameras at 320 × 240 (``configs/rigs/low_res.yaml``) — a
+            quarter of the pixels, clouds about a quarter as dense.
 lost        a trap whose body leaves every camera's view for ``lost_frames`` frames mid-twist
             — the tracker re-initialises on a straight arm; the prior decides its twist.
 =========== =========================================================================
@@ -68,6 +71,7 @@ from armtrack.tracker.synthetic.scene import R_WORLD_THORAX_0
 
 __all__ = [
     "FAMILIES",
+    "LOW_RES_RIG",
     "TAG_KEYS",
     "TWO_CAMERA_RIG",
     "body_out_of_view",
@@ -78,6 +82,7 @@ __all__ = [
     "noisy",
     "occluded",
     "ordinary",
+    "sparse",
     "suite_scenes",
     "trap",
     "two_cameras",
@@ -88,6 +93,8 @@ FPS = 20.0
 DEFAULT_RIG = "configs/rigs/default.yaml"
 #: One stereo pair: ``cam0``/``cam1`` of the default rig.
 TWO_CAMERA_RIG = "configs/rigs/two_cameras.yaml"
+#: The default rig's four cameras at 320 × 240.
+LOW_RES_RIG = "configs/rigs/low_res.yaml"
 #: Frames of a trap's lead-in (the elbow straightens from ``flex_to_deg``, the twist visible).
 LEAD_IN_FRAMES = 8
 #: Straight plus bending frames of a trap at normal speed (half each).
@@ -422,6 +429,23 @@ def two_cameras(
     return _mapping(p, name or "two_cameras", desc, seed=seed, rig=TWO_CAMERA_RIG)
 
 
+def sparse(
+    straight_twist_deg: float = 120.0,
+    elevation_deg: float = 60.0,
+    plane_deg: float = 45.0,
+    side: Side = "right",
+    *,
+    seed: int = 0,
+    name: str | None = None,
+) -> dict[str, Any]:
+    """The trap (:func:`trap`) seen by the four cameras at half the resolution
+    (:data:`LOW_RES_RIG`): sparser clouds."""
+    p = _trap(straight_twist_deg, elevation_deg, plane_deg, side, seed)
+    check_motion(p, "sparse")
+    desc = "Twist trap seen by four cameras at 320 x 240 (sparse clouds)."
+    return _mapping(p, name or "sparse", desc, seed=seed, rig=LOW_RES_RIG)
+
+
 def noisy(
     noise_sigma: float = 6.0,
     straight_twist_deg: float = 120.0,
@@ -472,7 +496,7 @@ def lost(
 
 #: Family name → its function.
 FAMILIES: dict[str, Callable[..., dict[str, Any]]] = {
-    f.__name__: f for f in (trap, edge, ordinary, occluded, fast, two_cameras, noisy, lost)
+    f.__name__: f for f in (trap, edge, ordinary, occluded, fast, two_cameras, sparse, noisy, lost)
 }
 
 
