@@ -282,7 +282,7 @@ def _figure(
     a.set_xticks(x + 0.4 - w / 2, families, rotation=20)
     a.set_ylabel("inverted frames (%)")
     a.set_title("test family, per scene family")
-    a.legend(fontsize=7, ncol=2)
+    a.legend(fontsize=7, ncol=2, loc="upper left")
     traps = sorted(
         (float(m["straight_twist_deg"]), sc)
         for sc, m in meta.items()
@@ -294,8 +294,11 @@ def _figure(
             for tw, sc in traps
             if (sc, st) in per
         ]
-        if pts:
-            b.plot(*zip(*pts, strict=True), "o-", label=st)
+        if pts:  # each seed a point, the mean over the seeds of a twist a line
+            twists = sorted({tw for tw, _ in pts})
+            means = [np.mean([v for t, v in pts if t == tw]) for tw in twists]
+            (line,) = b.plot(twists, means, "-", label=st)
+            b.plot(*zip(*pts, strict=True), "o", color=line.get_color(), alpha=0.6)
     b.set_xlabel("hidden straight-arm twist (°), trap scenes (all seeds)")
     b.set_ylabel("inverted frames (%)")
     b.set_title("difficulty: the hidden twist")
