@@ -67,6 +67,7 @@ __all__ = [
     "frame_twists",
     "mirror_left",
     "pack_params",
+    "part_frames",
     "unpack_params",
 ]
 
@@ -336,6 +337,39 @@ def forward_upper_body(
     )
 
 
+def part_frames(pose: UpperBodyPose) -> tuple[torch.Tensor, torch.Tensor]:
+    """The seven rigid frames the body's parts ride on (the surface's ``PART_FRAME``):
+    rotations ``(..., 7, 3, 3)`` and origins ``(..., 7, 3)`` world mm — thorax at IJ, then the
+    right and the left upper arm at the shoulder, forearm at the elbow, hand at the hand's
+    centre. Each part's surface, and its samples, move rigidly with its frame when the pose
+    parameters change (the sizes held): what the fit's Jacobians use."""
+    R = torch.stack(
+        (
+            pose.R_world_thorax,
+            pose.R_world_upper[..., 0, :, :],
+            pose.R_world_fore[..., 0, :, :],
+            pose.R_world_hand[..., 0, :, :],
+            pose.R_world_upper[..., 1, :, :],
+            pose.R_world_fore[..., 1, :, :],
+            pose.R_world_hand[..., 1, :, :],
+        ),
+        dim=-3,
+    )
+    o = torch.stack(
+        (
+            pose.T_world_thorax[..., :3, 3],
+            pose.shoulder_mm[..., 0, :],
+            pose.elbow_mm[..., 0, :],
+            pose.hand_mm[..., 0, :],
+            pose.shoulder_mm[..., 1, :],
+            pose.elbow_mm[..., 1, :],
+            pose.hand_mm[..., 1, :],
+        ),
+        dim=-2,
+    )
+    return R, o
+
+
 def _skew(v: torch.Tensor) -> torch.Tensor:
     """The cross-product matrices ``[v]× (..., 3, 3)`` of ``v (..., 3)``."""
     z = torch.zeros_like(v[..., 0])
@@ -364,7 +398,7 @@ def frame_twists(
     closed form; ``increments (..., 2, 3)`` are the shoulders' ``δ`` of the packed vector
     (default ``0``, the fit's linearisation point: ``q = retract(q_ref, δ)``).
 
-    Frames in the order of :func:`armtrack.tracker.fitting.upper_surface.part_frames`: thorax,
+    Frames in the order of :func:`part_frames`: thorax,
     then right and left upper arm, forearm, hand. Returns ``(..., 16, 7, 6)``: rows ``(ω, ȯ)``,
     the frame's world angular velocity (rad per unit of the parameter) and its origin's velocity
     (IJ, shoulder, elbow, hand centre; mm per unit). The thorax's rotation vector acts through
@@ -377,18 +411,7 @@ def frame_twists(
     T = pose.T_world_thorax
     dtype, device = T.dtype, T.device
     t = T[..., :3, 3]
-    origins = torch.stack(
-        (
-            t,
-            pose.shoulder_mm[..., 0, :],
-            pose.elbow_mm[..., 0, :],
-            pose.hand_mm[..., 0, :],
-            pose.shoulder_mm[..., 1, :],
-            pose.elbow_mm[..., 1, :],
-            pose.hand_mm[..., 1, :],
-        ),
-        dim=-2,
-    )  # (..., 7, 3)
+    origins = part_frames(pose)[1]  # (..., 7, 3)
     batch = origins.shape[:-2]
     omega = torch.zeros(*batch, N_DOF, 7, 3, dtype=dtype, device=device)
     pivot = torch.zeros(*batch, N_DOF, 7, 3, dtype=dtype, device=device)

@@ -40,7 +40,7 @@ import torch
 from armtrack.checks import as_float_tensor, check_last_dims
 from armtrack.tracker.fitting.surface import segment_distance
 from armtrack.tracker.fitting.upper_body import size_index
-from armtrack.tracker.fitting.upper_kinematics import UpperBodyPose
+from armtrack.tracker.fitting.upper_kinematics import UpperBodyPose, part_frames
 
 __all__ = [
     "CAPSULE_PARTS",
@@ -271,38 +271,6 @@ def _broadcast_rows(*t: torch.Tensor) -> list[torch.Tensor]:
     """Broadcast ``(..., N, k_i)`` tensors over every dim but the last."""
     shape = torch.broadcast_shapes(*(x.shape[:-1] for x in t))
     return [x.expand(*shape, x.shape[-1]) for x in t]
-
-
-def part_frames(pose: UpperBodyPose) -> tuple[torch.Tensor, torch.Tensor]:
-    """The seven rigid frames the parts ride on (:data:`PART_FRAME`): rotations ``(..., 7, 3, 3)``
-    and origins ``(..., 7, 3)`` world mm (thorax at IJ; upper arm at the shoulder, forearm at the
-    elbow, hand at the hand's centre). Each part's surface, and its samples, move rigidly with
-    its frame when the pose parameters change (the sizes held): what the fit's Jacobians use."""
-    R = torch.stack(
-        (
-            pose.R_world_thorax,
-            pose.R_world_upper[..., 0, :, :],
-            pose.R_world_fore[..., 0, :, :],
-            pose.R_world_hand[..., 0, :, :],
-            pose.R_world_upper[..., 1, :, :],
-            pose.R_world_fore[..., 1, :, :],
-            pose.R_world_hand[..., 1, :, :],
-        ),
-        dim=-3,
-    )
-    o = torch.stack(
-        (
-            pose.T_world_thorax[..., :3, 3],
-            pose.shoulder_mm[..., 0, :],
-            pose.elbow_mm[..., 0, :],
-            pose.hand_mm[..., 0, :],
-            pose.shoulder_mm[..., 1, :],
-            pose.elbow_mm[..., 1, :],
-            pose.hand_mm[..., 1, :],
-        ),
-        dim=-2,
-    )
-    return R, o
 
 
 def surface_distance(points_mm: torch.Tensor, pose: UpperBodyPose) -> torch.Tensor:

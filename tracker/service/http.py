@@ -41,6 +41,47 @@ class _BodyTooLarge(Exception):
     pass
 
 
+async def _reply_and_close(send: _ASGI, status: int, detail: str) -> None:
+    """Answer ``status`` with ``{"detail": ...}`` as JSON and close the connection (the body
+    was not, or not wholly, read)."""
+    body = json.dumps({"detail": detail}).encode()
+    await send(
+        {
+            "type": "http.response.start",
+            "status": status,
+            "headers": [
+                (b"content-type", b"application/json"),
+                (b"content-length", str(len(body)).encode()),
+                (b"connection", b"close"),
+            ],
+        }
+    )
+    await send({"type": "http.response.body", "body": body})
+
+
+async def _run_app(
+    app: _ASGI, scope: dict[str, Any], receive: _ASGI, send: _ASGI, error: type[Exception]
+) -> bool:
+    """Run ``app``; ``True`` when ``receive`` raised ``error`` before the app started its
+    response (the caller answers instead), ``False`` when the app finished; ``error`` raised
+    after the response started propagates (nothing else can be sent)."""
+    started = False
+
+    async def tracked_send(message: dict[str, Any]) -> None:
+        nonlocal started
+        if message["type"] == "http.response.start":
+            started = True
+        await send(message)
+
+    try:
+        await app(scope, receive, tracked_send)
+    except error:
+        if started:
+            raise
+        return True
+    return False
+
+
 class BodySizeLimit:
     """ASGI middleware: 413 for bodies over the path's limit — at once from ``Content-Length``,
     else while streaming (chunked bodies are counted as they arrive).
@@ -61,30 +102,14 @@ class BodySizeLimit:
         """(the body limit in bytes of ``path``, the ``armtrack serve`` option setting it)."""
         return self.routes.get(path, (self.limit, "--max-request-mb"))
 
-    @staticmethod
-    def _message(size: str, path: str, limit: int, option: str) -> bytes:
-        return json.dumps(
-            {
-                "detail": f"request body too large ({size}); the limit of {path} is {limit} "
-                f"bytes (armtrack serve {option}); send fewer or smaller items per request"
-            }
-        ).encode()
-
     async def _reply_413(self, send: _ASGI, size: str, path: str) -> None:
         limit, option = self.limit_for(path)
-        body = self._message(size, path, limit, option)
-        await send(
-            {
-                "type": "http.response.start",
-                "status": 413,
-                "headers": [
-                    (b"content-type", b"application/json"),
-                    (b"content-length", str(len(body)).encode()),
-                    (b"connection", b"close"),
-                ],
-            }
+        await _reply_and_close(
+            send,
+            413,
+            f"request body too large ({size}); the limit of {path} is {limit} bytes (armtrack "
+            f"serve {option}); send fewer or smaller items per request",
         )
-        await send({"type": "http.response.body", "body": body})
 
     async def __call__(self, scope: dict[str, Any], receive: _ASGI, send: _ASGI) -> None:
         if scope["type"] != "http":
@@ -98,7 +123,6 @@ class BodySizeLimit:
             await self._reply_413(send, f"Content-Length {int(length)} bytes", path)
             return
         received = 0
-        started = False
 
         async def limited_receive() -> dict[str, Any]:
             nonlocal received
@@ -109,17 +133,7 @@ class BodySizeLimit:
                     raise _BodyTooLarge
             return message
 
-        async def tracked_send(message: dict[str, Any]) -> None:
-            nonlocal started
-            if message["type"] == "http.response.start":
-                started = True
-            await send(message)
-
-        try:
-            await self.app(scope, limited_receive, tracked_send)
-        except _BodyTooLarge:
-            if started:
-                raise
+        if await _run_app(self.app, scope, limited_receive, send, _BodyTooLarge):
             await self._reply_413(send, f"more than {limit} bytes streamed", path)
 
 
@@ -149,7 +163,6 @@ class BodyTimeout:
         loop = asyncio.get_running_loop()
         deadline: float | None = None
         body_done = False
-        started = False
 
         async def timed_receive() -> dict[str, Any]:
             nonlocal deadline, body_done
@@ -165,35 +178,13 @@ class BodyTimeout:
                 body_done = True
             return message
 
-        async def tracked_send(message: dict[str, Any]) -> None:
-            nonlocal started
-            if message["type"] == "http.response.start":
-                started = True
-            await send(message)
-
-        try:
-            await self.app(scope, timed_receive, tracked_send)
-        except _BodyTimedOut:
-            if started:
-                raise
-            body = json.dumps(
-                {
-                    "detail": f"request body not received within {self.timeout_s:g} s; send the "
-                    "whole body at once (or raise the server's body timeout)"
-                }
-            ).encode()
-            await send(
-                {
-                    "type": "http.response.start",
-                    "status": 408,
-                    "headers": [
-                        (b"content-type", b"application/json"),
-                        (b"content-length", str(len(body)).encode()),
-                        (b"connection", b"close"),
-                    ],
-                }
+        if await _run_app(self.app, scope, timed_receive, send, _BodyTimedOut):
+            await _reply_and_close(
+                send,
+                408,
+                f"request body not received within {self.timeout_s:g} s; send the whole body at "
+                "once (or raise the server's body timeout)",
             )
-            await send({"type": "http.response.body", "body": body})
 
 
 def json_response(content: Any, status: int = 200) -> Response:

@@ -236,6 +236,20 @@ def _trap(
     )
 
 
+def _trap_scene(
+    family: str,
+    desc: str,
+    trap_args: tuple[float, float, float, Side, int],
+    name: str | None,
+    **fields: Any,
+) -> dict[str, Any]:
+    """The scene mapping of a family that is the plain trap (``trap_args``: :func:`_trap`'s
+    twist, elevation, plane, side and seed) seen or rendered another way (``fields``)."""
+    p = _trap(*trap_args)
+    check_motion(p, family)
+    return _mapping(p, name or family, desc, seed=trap_args[4], **fields)
+
+
 def trap(
     straight_twist_deg: float = 120.0,
     elevation_deg: float = 60.0,
@@ -251,10 +265,9 @@ def trap(
     The twist is centred in the subject's range at the swing ``(elevation_deg, plane_deg)``;
     at most about 145° fit (2 × the half-width − 10°).
     """
-    p = _trap(straight_twist_deg, elevation_deg, plane_deg, side, seed)
-    check_motion(p, "trap")
     desc = f"Twist trap: {side} arm straight, twists by {straight_twist_deg:g} deg unseen, bends."
-    return _mapping(p, name or "trap", desc, seed=seed)
+    args = (straight_twist_deg, elevation_deg, plane_deg, side, seed)
+    return _trap_scene("trap", desc, args, name)
 
 
 def edge(
@@ -423,10 +436,9 @@ def two_cameras(
     name: str | None = None,
 ) -> dict[str, Any]:
     """The trap (:func:`trap`) seen by one stereo pair (:data:`TWO_CAMERA_RIG`)."""
-    p = _trap(straight_twist_deg, elevation_deg, plane_deg, side, seed)
-    check_motion(p, "two_cameras")
     desc = "Twist trap seen by two cameras (one stereo pair)."
-    return _mapping(p, name or "two_cameras", desc, seed=seed, rig=TWO_CAMERA_RIG)
+    args = (straight_twist_deg, elevation_deg, plane_deg, side, seed)
+    return _trap_scene("two_cameras", desc, args, name, rig=TWO_CAMERA_RIG)
 
 
 def sparse(
@@ -440,10 +452,9 @@ def sparse(
 ) -> dict[str, Any]:
     """The trap (:func:`trap`) seen by the four cameras at half the resolution
     (:data:`LOW_RES_RIG`): sparser clouds."""
-    p = _trap(straight_twist_deg, elevation_deg, plane_deg, side, seed)
-    check_motion(p, "sparse")
     desc = "Twist trap seen by four cameras at 320 x 240 (sparse clouds)."
-    return _mapping(p, name or "sparse", desc, seed=seed, rig=LOW_RES_RIG)
+    args = (straight_twist_deg, elevation_deg, plane_deg, side, seed)
+    return _trap_scene("sparse", desc, args, name, rig=LOW_RES_RIG)
 
 
 def noisy(
@@ -459,10 +470,9 @@ def noisy(
     """The trap (:func:`trap`) with ``noise_sigma`` grey levels of sensor noise (default 1)."""
     if not 0.0 <= noise_sigma <= 40.0:
         raise ValueError(f"noise_sigma: expected grey levels in [0, 40], got {noise_sigma!r}")
-    p = _trap(straight_twist_deg, elevation_deg, plane_deg, side, seed)
-    check_motion(p, "noisy")
     desc = f"Twist trap with sensor noise of {noise_sigma:g} grey levels."
-    return _mapping(p, name or "noisy", desc, seed=seed, noise_sigma=float(noise_sigma))
+    args = (straight_twist_deg, elevation_deg, plane_deg, side, seed)
+    return _trap_scene("noisy", desc, args, name, noise_sigma=float(noise_sigma))
 
 
 #: Where the body goes while lost (world mm, added to IJ): 3.5 m to the subject's right.

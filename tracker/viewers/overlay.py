@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from armtrack.errors import ArmtrackError, InputError
-from armtrack.tracker.viewers.run import TrackedRun, part_outline_points
+from armtrack.tracker.viewers.run import TrackedRun, first_scene, part_outline_points
 
 __all__ = ["draw_body", "project_points", "render_panel", "write_overlay"]
 
@@ -156,20 +156,11 @@ def write_overlay(
     """
     import cv2
 
-    from armtrack.tracker.synthetic.scene_dir import SceneDir
-
-    if not runs:
-        raise InputError("no runs to draw; pass at least one run folder")
+    sd, rig = first_scene(runs, "draw")
     first = runs[0]
-    if first.scene_dir is None:
-        raise InputError(
-            f"{first.root}: its scene folder was not found; pass it (--scene SCENE_DIR)"
-        )
     rate = first.fps if fps is None else fps
     if not (np.isfinite(rate) and rate > 0) or not (np.isfinite(scale) and scale > 0):
         raise InputError(f"--fps and the scale must be positive, got fps {rate}, scale {scale}")
-    sd = SceneDir(first.scene_dir)
-    rig = sd.rig()
     if camera is not None and camera not in rig.names:
         raise InputError(f"--camera {camera!r}: not in the rig; cameras are {', '.join(rig.names)}")
     cam = rig[camera] if camera is not None else rig.cameras[0]

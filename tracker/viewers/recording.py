@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 
 from armtrack.errors import ArmtrackError
-from armtrack.tracker.viewers.run import TrackedRun, truth_joints
+from armtrack.tracker.viewers.run import TrackedRun, first_scene, truth_joints
 
 __all__ = ["entity_name", "log_runs", "write_recording"]
 
@@ -176,21 +176,12 @@ def log_runs(
         The frames logged (the union of the runs' frames, increasing).
 
     Raises:
-        ArmtrackError: no runs, or a first run whose scene folder was not found.
+        InputError: no runs, or a first run whose scene folder was not found.
     """
     import rerun as rr
 
-    from armtrack.tracker.synthetic.scene_dir import SceneDir
-
-    if not runs:
-        raise ArmtrackError("no runs to record; pass at least one run folder")
+    sd, rig = first_scene(runs, "record")
     first = runs[0]
-    if first.scene_dir is None:
-        raise ArmtrackError(
-            f"{first.root}: its scene folder was not found; pass it (--scene SCENE_DIR)"
-        )
-    sd = SceneDir(first.scene_dir)
-    rig = sd.rig()
     rate = fps if fps is not None else first.fps
     _log_static(rec, rig)
     truth = truth_joints(first)

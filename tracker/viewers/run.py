@@ -23,7 +23,14 @@ import numpy as np
 
 from armtrack.errors import InputError
 
-__all__ = ["BodyFrame", "TrackedRun", "part_outline_points", "read_run", "truth_joints"]
+__all__ = [
+    "BodyFrame",
+    "TrackedRun",
+    "first_scene",
+    "part_outline_points",
+    "read_run",
+    "truth_joints",
+]
 
 log = logging.getLogger(__name__)
 
@@ -225,6 +232,27 @@ def read_run(
         use_limits=use if isinstance(use, bool) else None,
         fps=fps,
     )
+
+
+def first_scene(runs: list[TrackedRun] | tuple[TrackedRun, ...], what: str) -> tuple[Any, Any]:
+    """The scene folder (:class:`~armtrack.tracker.synthetic.scene_dir.SceneDir`) and rig of the
+    first of ``runs``, whose cameras and images the viewers show (``what``: the action, for the
+    message).
+
+    Raises:
+        InputError: no runs, or a first run whose scene folder was not found.
+    """
+    from armtrack.tracker.synthetic.scene_dir import SceneDir
+
+    if not runs:
+        raise InputError(f"no runs to {what}; pass at least one run folder")
+    first = runs[0]
+    if first.scene_dir is None:
+        raise InputError(
+            f"{first.root}: its scene folder was not found; pass it (--scene SCENE_DIR)"
+        )
+    sd = SceneDir(first.scene_dir)
+    return sd, sd.rig()
 
 
 def _directions(n: int = _N_DIRECTIONS) -> np.ndarray:
