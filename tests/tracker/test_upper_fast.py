@@ -138,6 +138,29 @@ def test_rigid_jacobian_matches_forward_mode(model: JointLimitModel) -> None:
     assert float((J_rigid - J_ad).abs().max()) < 1e-7 * scale
 
 
+def test_prior_columns_match_forward_mode_inside_and_outside(model: JointLimitModel) -> None:
+    """The priors' Jacobian (differentiated only where a residual can change) against
+    forward-mode autograd through the whole objective, column by column: one shoulder outside
+    the field and one inside, an elbow and a pronation out of range, the others in."""
+    obj, x, ref = _objective(model, F64)
+    g = torch.Generator().manual_seed(5)
+    cand = torch.nn.functional.normalize(torch.randn(4000, 4, generator=g, dtype=F64), dim=-1)
+    pen = model.penalty_residual(cand)
+    ref = ref.clone()
+    ref[:, 0] = cand[pen > 0.2][:3]  # right shoulders well outside
+    ref[:, 1] = cand[pen == 0.0][:3]  # left shoulders inside
+    assoc = obj.associate(x, ref)
+    r, J = obj.jacobian(x, ref, assoc, "rigid")
+    r_ad, J_ad = obj.jacobian(x, ref, assoc, "forward_ad")
+    assert bool((r["shoulder"][:, 0] > 0).all()) and bool((r["shoulder"][:, 1] == 0).all())
+    assert bool((r["elbow"][:, 0] > 0).all()) and bool((r["pronation"][:, 1] > 0).all())
+    n = sum(r[k].shape[-1] for k in ("data", "model_to_data"))
+    prior, prior_ad = J[..., n:], J_ad[..., n:]
+    assert prior.shape == prior_ad.shape == (3, 16, 6)
+    assert float(prior_ad[:, :, 0].abs().max()) > 0.1  # the outside shoulder moves
+    assert torch.allclose(prior, prior_ad, atol=1e-7, rtol=0)
+
+
 def test_rigid_jacobian_float32(model: JointLimitModel) -> None:
     obj, x, ref = _objective(model, torch.float32)
     assoc = obj.associate(x, ref)

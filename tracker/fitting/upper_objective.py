@@ -124,6 +124,12 @@ def _range_residual(x: torch.Tensor, lo: float, hi: float) -> torch.Tensor:
     return torch.relu(lo - x) + torch.relu(x - hi)
 
 
+def _shoulder_residual(q: torch.Tensor, limits: ShoulderPrior, cfg: UpperFitConfig) -> torch.Tensor:
+    """The shoulder prior's weighted residuals ``(B, 2)`` of both arms' quaternions ``(B, 2, 4)``."""
+    u = limits.penalty_residual(q.reshape(-1, 4), check=False)
+    return math.sqrt(cfg.shoulder_weight) * u.reshape(q.shape[:-1])
+
+
 def prior_residuals(
     params: UpperBodyParams, limits: ShoulderPrior | None, cfg: UpperFitConfig
 ) -> dict[str, torch.Tensor]:
@@ -133,10 +139,8 @@ def prior_residuals(
     out: dict[str, torch.Tensor] = {}
     if not cfg.use_limits:
         return out
-    B = params.elbow_rad.shape[0]
     if limits is not None and cfg.shoulder_prior:
-        u = limits.penalty_residual(params.shoulder_q.reshape(-1, 4), check=False)
-        out["shoulder"] = math.sqrt(cfg.shoulder_weight) * u.reshape(B, 2)
+        out["shoulder"] = _shoulder_residual(params.shoulder_q, limits, cfg)
     elo, ehi = math.radians(cfg.elbow_min_deg), math.radians(cfg.elbow_max_deg)
     plo, phi = math.radians(cfg.pronation_min_deg), math.radians(cfg.pronation_max_deg)
     out["elbow"] = math.sqrt(cfg.elbow_weight) * _range_residual(params.elbow_rad, elo, ehi)
@@ -365,18 +369,6 @@ class _Objective:
         split = dict(zip(keys, torch.split(r0, sizes, dim=-1), strict=True))
         return split, J
 
-    def _central(self, x: torch.Tensor, f) -> torch.Tensor:  # type: ignore[no-untyped-def]
-        """Central differences ``(B, 16, ...)`` of ``f(x (B', 16)) -> (B', ...)`` in float64 with
-        step :data:`_CD_STEP` (all ``2·16`` evaluations in one batch; truncation error about
-        ``h²``: ~1e-10 of the value's scale)."""
-        B = x.shape[0]
-        x64 = x.detach().to(torch.float64)
-        h = _CD_STEP * torch.eye(N_DOF, dtype=torch.float64, device=x.device)
-        xs = torch.cat((x64[:, None] + h, x64[:, None] - h), 1).reshape(-1, N_DOF)
-        v = f(xs)
-        v = v.reshape(B, 2, N_DOF, *v.shape[1:])
-        return ((v[:, 0] - v[:, 1]) / (2.0 * _CD_STEP)).to(x.dtype)
-
     def _jacobian_rigid(
         self,
         x: torch.Tensor,
@@ -422,18 +414,71 @@ class _Objective:
             res["model_to_data"] = r
             blocks.append(rigid_block(s, diff / r[..., None], frame_of[part].expand(B, -1)))
         pri = self._prior_residuals(params)
-        prior_keys = tuple(pri)  # in TERM_NAMES order; none without use_limits
-        if prior_keys:
-            ref64 = ref.detach().to(torch.float64).repeat_interleave(2 * N_DOF, 0)
-
-            def priors(xs: torch.Tensor) -> torch.Tensor:
-                r = self._prior_residuals(unpack_params(xs, ref64))
-                return torch.cat([r[k] for k in prior_keys], -1)
-
-            blocks.append(self._central(x, priors))
+        if pri:
+            blocks.append(self._prior_jacobian(x, ref, params, pri))
             res.update(pri)
         J = torch.cat(blocks, -1) if blocks else x.new_zeros(B, N_DOF, 0)
         return res, J
+
+    def _prior_jacobian(
+        self,
+        x: torch.Tensor,
+        ref: torch.Tensor,
+        params: UpperBodyParams,
+        pri: dict[str, torch.Tensor],
+    ) -> torch.Tensor:
+        """The priors' Jacobian ``(B, 16, 2·len(pri))`` (columns in ``pri``'s order, two arms
+        each) by central differences of step :data:`_CD_STEP` in float64, taken only where a
+        residual can change: a range's in its own angle (``∓√w`` outside, 0 inside, half at the
+        edge: a smoothed kink), the shoulder's in that arm's 3 increment parameters, and only
+        for an arm outside the field (its ``relu`` is flat inside)."""
+        B, cfg = x.shape[0], self.cfg
+        blocks = []
+        if "shoulder" in pri:
+            J = x.new_zeros(B, N_DOF, 2)
+            out = pri["shoulder"] > 0.0  # (B, 2)
+            if bool(out.any()):
+                limits = self.limits
+                assert limits is not None  # "shoulder" in pri
+                x64 = x.detach().to(torch.float64)
+                h = torch.zeros(6, N_DOF, dtype=torch.float64, device=x.device)
+                h[torch.arange(6), torch.tensor(_SHOULDER_COLUMNS)] = _CD_STEP
+                xs = torch.cat((x64[:, None] + h, x64[:, None] - h), 1).reshape(-1, N_DOF)
+                ref64 = ref.detach().to(torch.float64).repeat_interleave(12, 0)
+                v = _shoulder_residual(unpack_params(xs, ref64).shoulder_q, limits, cfg)
+                v = v.reshape(B, 2, 2, 3, 2)  # (B, ±, arm of the increment, axis, arm of r)
+                d = (v[:, 0] - v[:, 1]) / (2.0 * _CD_STEP)
+                arm = torch.arange(2, device=x.device)
+                d = d[:, arm, :, arm].permute(1, 2, 0)  # (B, 3, 2): an arm's own increment
+                cols = torch.tensor(_SHOULDER_COLUMNS, device=x.device).reshape(2, 3)
+                J[:, cols[0], 0] = d[..., 0].to(x.dtype)
+                J[:, cols[1], 1] = d[..., 1].to(x.dtype)
+                J = J * out[:, None, :]
+            blocks.append(J)
+        for name, (lo, hi), w, col in (
+            ("elbow", (cfg.elbow_min_deg, cfg.elbow_max_deg), cfg.elbow_weight, _ELBOW_COLUMNS),
+            (
+                "pronation",
+                (cfg.pronation_min_deg, cfg.pronation_max_deg),
+                cfg.pronation_weight,
+                _PRONATION_COLUMNS,
+            ),
+        ):
+            angle = getattr(params, f"{name}_rad").detach().to(torch.float64)
+            lo_r, hi_r = math.radians(lo), math.radians(hi)
+            slope = (
+                math.sqrt(w)
+                * (
+                    _range_residual(angle + _CD_STEP, lo_r, hi_r)
+                    - _range_residual(angle - _CD_STEP, lo_r, hi_r)
+                )
+                / (2.0 * _CD_STEP)
+            ).to(x.dtype)
+            J = x.new_zeros(B, N_DOF, 2)
+            J[:, col[0], 0] = slope[:, 0]
+            J[:, col[1], 1] = slope[:, 1]
+            blocks.append(J)
+        return torch.cat(blocks, -1)
 
     def normal_equations(
         self, x: torch.Tensor, ref: torch.Tensor, method: str
@@ -459,6 +504,12 @@ class _Objective:
         H = (J * cw[:, None, :]) @ J.transpose(-1, -2)
         return grad, H, assoc, sum(self.terms(res, assoc).values())  # type: ignore[return-value]
 
+
+#: Columns of the packed parameters (:data:`PARAM_NAMES`) of the right and left arm's shoulder
+#: increment, elbow flexion and pronation.
+_SHOULDER_COLUMNS = (6, 7, 8, 11, 12, 13)
+_ELBOW_COLUMNS = (9, 14)
+_PRONATION_COLUMNS = (10, 15)
 
 #: Forward-difference step (radians and mm alike), float64.
 _FD_STEP = 1e-6
