@@ -29,7 +29,12 @@ from armtrack.tracker.fitting.upper_kinematics import (
     unpack_params,
 )
 from armtrack.tracker.fitting.upper_objective import _Objective
-from armtrack.tracker.fitting.upper_pose_kernel import fast_pose, fast_pose_applies, fast_twists
+from armtrack.tracker.fitting.upper_pose_kernel import (
+    fast_pose,
+    fast_pose_applies,
+    fast_rigid_rows,
+    fast_twists,
+)
 from armtrack.tracker.fitting.upper_surface import (
     part_distances,
     part_frames,
@@ -151,7 +156,7 @@ def test_prior_columns_match_forward_mode_inside_and_outside(model: JointLimitMo
     ref[:, 1] = cand[pen == 0.0][:3]  # left shoulders inside
     assoc = obj.associate(x, ref)
     r, J = obj.jacobian(x, ref, assoc, "rigid")
-    r_ad, J_ad = obj.jacobian(x, ref, assoc, "forward_ad")
+    _, J_ad = obj.jacobian(x, ref, assoc, "forward_ad")
     assert bool((r["shoulder"][:, 0] > 0).all()) and bool((r["shoulder"][:, 1] == 0).all())
     assert bool((r["elbow"][:, 0] > 0).all()) and bool((r["pronation"][:, 1] > 0).all())
     n = sum(r[k].shape[-1] for k in ("data", "model_to_data"))
@@ -159,6 +164,27 @@ def test_prior_columns_match_forward_mode_inside_and_outside(model: JointLimitMo
     assert prior.shape == prior_ad.shape == (3, 16, 6)
     assert float(prior_ad[:, :, 0].abs().max()) > 0.1  # the outside shoulder moves
     assert torch.allclose(prior, prior_ad, atol=1e-7, rtol=0)
+
+
+@pytest.mark.parametrize("shared", [True, False])
+def test_fast_rigid_rows_match_the_torch_expression(shared: bool) -> None:
+    """The compiled rows ``twist_f · ((p − o_f) × g, g)`` against the same product in torch,
+    with the points shared by the batch (the cloud) or per element (the samples)."""
+    gen = torch.Generator().manual_seed(8)
+    B, n = 3, 57
+    p = 300.0 * torch.randn((n, 3) if shared else (B, n, 3), generator=gen, dtype=F64)
+    g = torch.nn.functional.normalize(torch.randn(B, n, 3, generator=gen, dtype=F64), dim=-1)
+    frame = torch.randint(0, 7, (B, n), generator=gen)
+    origin = 200.0 * torch.randn(B, 7, 3, generator=gen, dtype=F64)
+    twists = torch.randn(B, 16, 7, 6, generator=gen, dtype=F64)
+    pb = p.expand(B, n, 3)
+    o = origin[torch.arange(B)[:, None], frame]  # (B, n, 3)
+    lever = torch.cat((torch.linalg.cross(pb - o, g, dim=-1), g), -1)
+    tw = twists.permute(0, 2, 1, 3)[torch.arange(B)[:, None], frame]  # (B, n, 16, 6)
+    want = (tw * lever[:, :, None, :]).sum(-1).transpose(1, 2)
+    got = fast_rigid_rows(p, g, frame, origin, twists)
+    assert got.shape == (B, 16, n) and got.dtype == F64
+    assert torch.allclose(got, want, atol=1e-9, rtol=1e-12)
 
 
 def test_rigid_jacobian_float32(model: JointLimitModel) -> None:

@@ -28,7 +28,12 @@ from armtrack.tracker.fitting.upper_kinematics import (
     frame_twists,
     unpack_params,
 )
-from armtrack.tracker.fitting.upper_pose_kernel import fast_pose, fast_pose_applies, fast_twists
+from armtrack.tracker.fitting.upper_pose_kernel import (
+    fast_pose,
+    fast_pose_applies,
+    fast_rigid_rows,
+    fast_twists,
+)
 from armtrack.tracker.fitting.upper_surface import (
     PART_FRAME,
     PartShapes,
@@ -384,7 +389,8 @@ class _Objective:
         with torch.no_grad():
             params, pose, shapes = self.posed(x, ref) if posed is None else posed
             origin = part_frames(pose)[1]  # (B, 7, 3)
-        if fast_pose_applies(x, self.sizes):
+        fast = fast_pose_applies(x, self.sizes)
+        if fast:
             twists = fast_twists(x, pose)  # (B, 16, 7, 6)
         else:
             delta = x.detach()[:, 6:].reshape(B, 2, 5)[..., :3]
@@ -395,7 +401,11 @@ class _Objective:
         def rigid_block(p: torch.Tensor, g: torch.Tensor, frame: torch.Tensor) -> torch.Tensor:
             """``(B, 16, n)`` from points ``p``, spatial gradients ``g`` ``(B, n, 3)`` and their
             frames ``frame (B, n)``: every frame's twist against every lever, then each point's
-            own frame picked (cheaper than gathering a twist per point)."""
+            own frame picked (cheaper than gathering a twist per point); compiled
+            (:func:`fast_rigid_rows`) where the kinematics are."""
+            if fast:
+                return fast_rigid_rows(p, g, frame, origin, twists)
+            p = p.expand(B, -1, 3)
             o = torch.gather(origin, 1, frame[..., None].expand(-1, -1, 3))
             lever = torch.cat((torch.linalg.cross(p - o, g, dim=-1), g), -1)  # (B, n, 6)
             every = twists.reshape(B, N_DOF * 7, 6) @ lever.transpose(-1, -2)  # (B, 16·7, n)
@@ -406,7 +416,7 @@ class _Objective:
             d, part, g = nearest_part_distances(self.points, pose, None, shapes)
             res["data"] = d
             # the point is fixed, the surface moves: the distance changes by −g · v
-            blocks.append(-rigid_block(self.points.expand(B, N, 3), g, frame_of[part]))
+            blocks.append(-rigid_block(self.points, g, frame_of[part]))
         if assoc is not None:
             s, _, part = self._samples(pose)
             diff = s - self.points[assoc.nearest]

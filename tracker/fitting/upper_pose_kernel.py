@@ -25,7 +25,7 @@ from armtrack.tracker.fitting.upper_body import size_index
 from armtrack.tracker.fitting.upper_kinematics import N_DOF, UpperBodyParams, UpperBodyPose
 from armtrack.tracker.fitting.upper_surface import PartShapes
 
-__all__ = ["fast_pose", "fast_pose_applies", "fast_twists"]
+__all__ = ["fast_pose", "fast_pose_applies", "fast_rigid_rows", "fast_twists"]
 
 #: Size-vector entries the kernel reads, in the order of its ``idx`` argument.
 _NAMES = (
@@ -264,6 +264,61 @@ def fast_twists(x: torch.Tensor, pose: UpperBodyPose) -> torch.Tensor:
         np.ascontiguousarray(pose.T_world_thorax.detach().expand(B, 4, 4).numpy()),
         np.ascontiguousarray(joints.detach().expand(B, 2, 4, 3).numpy()),
         np.ascontiguousarray(rots.detach().expand(B, 2, 3, 3, 3).numpy()),
+        out,
+    )
+    return torch.from_numpy(out)
+
+
+@numba.njit(cache=True)
+def _rows_kernel(
+    p: np.ndarray,
+    g: np.ndarray,
+    frame: np.ndarray,
+    origin: np.ndarray,
+    twists: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """``out[b, k, i] = twists[b, k, f] · ((p − o_f) × g, g)`` with ``f = frame[b, i]``; ``p``
+    ``(B or 1, n, 3)``."""
+    B, n = frame.shape
+    shared = p.shape[0] == 1
+    for b in range(B):
+        pb = 0 if shared else b
+        for i in range(n):
+            f = frame[b, i]
+            dx = p[pb, i, 0] - origin[b, f, 0]
+            dy = p[pb, i, 1] - origin[b, f, 1]
+            dz = p[pb, i, 2] - origin[b, f, 2]
+            g0, g1, g2 = g[b, i, 0], g[b, i, 1], g[b, i, 2]
+            l0 = dy * g2 - dz * g1
+            l1 = dz * g0 - dx * g2
+            l2 = dx * g1 - dy * g0
+            for k in range(N_DOF):
+                t = twists[b, k, f]
+                out[b, k, i] = t[0] * l0 + t[1] * l1 + t[2] * l2 + t[3] * g0 + t[4] * g1 + t[5] * g2
+
+
+def fast_rigid_rows(
+    p: torch.Tensor,
+    g: torch.Tensor,
+    frame: torch.Tensor,
+    origin: torch.Tensor,
+    twists: torch.Tensor,
+) -> torch.Tensor:
+    """The rigid-motion Jacobian rows ``(B, 16, n)``: per point ``p`` (``(n, 3)`` shared by the
+    batch, or ``(B, n, 3)``) with spatial gradient ``g (B, n, 3)`` riding on frame ``frame
+    (B, n)`` (origins ``origin (B, 7, 3)``, twists ``(B, 16, 7, 6)`` of
+    :func:`fast_twists`), ``twist · ((p − o) × g, g)``; a compiled kernel (float64, CPU; the
+    objective's torch expression is its reference, pinned by the tests)."""
+    B, n = frame.shape
+    pn = p.detach().reshape(-1, n, 3).numpy()
+    out = np.empty((B, N_DOF, n))
+    _rows_kernel(
+        np.ascontiguousarray(pn),
+        np.ascontiguousarray(g.detach().numpy()),
+        np.ascontiguousarray(frame.numpy()),
+        np.ascontiguousarray(origin.detach().numpy()),
+        np.ascontiguousarray(twists.detach().numpy()),
         out,
     )
     return torch.from_numpy(out)
