@@ -56,7 +56,6 @@ from armtrack.tracker.fitting.upper_kinematics import (
     UpperBodyParams,
     UpperBodyPose,
     arm_equivalents,
-    forward_upper_body,
     pack_params,
     unpack_params,
 )
@@ -428,7 +427,7 @@ def fit_upper_body(
                     break
         params = UpperBodyParams(rv, tr, canonical_quaternion(q), el, pr)
         terms = obj.evaluate(packed(), q)
-        pose = forward_upper_body(params, s)
+        pose = obj.posed(packed(), q)[1]  # the compiled kinematics where they apply
     total = sum(terms.values())
     status = tuple(
         "diverged"

@@ -155,6 +155,34 @@ def prior_residuals(
     return out
 
 
+def _sample_template(
+    sizes: torch.Tensor, density: int
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The model → data samples in their frames' coordinates: points and normals ``(M, 3)``,
+    part ids and frame ids ``(M,)``, for a size vector ``(S,)`` (no autograd); they do not
+    depend on the pose, so they are made once per sizes (at the neutral pose) and kept."""
+    key = (sizes.detach().cpu().numpy().tobytes(), density, str(sizes.dtype), str(sizes.device))
+    hit = _TEMPLATES.get(key)
+    if hit is None:
+        with torch.no_grad():
+            neutral = UpperBodyParams.neutral((1,), dtype=sizes.dtype, device=sizes.device)
+            pose = forward_upper_body(neutral, sizes.detach())
+            ss = surface_samples(pose, density, exposed=False)
+            R, o = part_frames(pose)
+            f = torch.tensor(PART_FRAME, device=ss.part.device)[ss.part]
+            Rt = R[0, f].transpose(-1, -2)  # (M, 3, 3)
+            local = (Rt @ (ss.points_mm[0] - o[0, f])[..., None])[..., 0]
+            normal = (Rt @ ss.normals[0][..., None])[..., 0]
+        hit = (local, normal, ss.part, f)
+        if len(_TEMPLATES) >= 16:  # a few body sizes in use at a time (calibration, tracking)
+            _TEMPLATES.pop(next(iter(_TEMPLATES)))
+        _TEMPLATES[key] = hit
+    return hit
+
+
+_TEMPLATES: dict[tuple[object, ...], tuple[torch.Tensor, ...]] = {}
+
+
 @dataclass(frozen=True)
 class _Association:
     """Model → data pairs fixed at a linearisation point: per element the nearest cloud point
@@ -203,13 +231,8 @@ class _Objective:
             ss = surface_samples(pose, density, exposed=False)
             return ss.points_mm, ss.normals, ss.part
         R, o = part_frames(pose)  # (B, 7, 3, 3), (B, 7, 3)
-        if self._template is None:  # sample points and normals in their frames, and the frames
-            ss = surface_samples(pose[:1].detach(), density, exposed=False)
-            f = torch.tensor(PART_FRAME, device=ss.part.device)[ss.part]
-            Rt = R[0, f].detach().transpose(-1, -2)  # (M, 3, 3)
-            local = (Rt @ (ss.points_mm[0] - o[0, f].detach())[..., None])[..., 0]
-            normal = (Rt @ ss.normals[0][..., None])[..., 0]
-            self._template = (local, normal, ss.part, f)
+        if self._template is None:
+            self._template = _sample_template(self.sizes, density)
         local, normal, part, f = self._template
         Rf = R[:, f]  # (B, M, 3, 3)
         return (
