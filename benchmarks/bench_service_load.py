@@ -12,7 +12,7 @@ client threads (httpx, ``TCP_NODELAY``) for ``--seconds`` (180). Client ``i`` pl
   ``model.contains`` in this process.
 * **track**: a session per round (the scene's calibration, its torso placement from
   ``scene.yaml``, no initial pose), ``--frames`` (6) point clouds of ``sample_scenes/inverted_arm``
-  (computed here by stereo once, sent as JSON), ``GET`` of the session, one request for it with
+  (computed here by stereo once, sent as raw float32, ``--cloud-body json`` as JSON), ``GET`` of the session, one request for it with
   another client's token (must answer 404), ``DELETE``. Every frame's pose is compared with the
   same clouds tracked in this process by the same tracker (:func:`armtrack.tracker.stages.make_tracker`).
 * **bad**: malformed bodies (broken JSON, NaN, non-unit quaternions, a wrong ``X-Shape``, a wrong
@@ -22,7 +22,10 @@ client threads (httpx, ``TCP_NODELAY``) for ``--seconds`` (180). Client ``i`` pl
   quaternions with distances and field values) read a few kB at a time.
 
 Each client waits ``--think-s`` (0.1 s, ±50 % seeded jitter) between requests. Every
-``--rss-every`` seconds the server's resident memory is read from ``/proc/PID/status``.
+``--rss-every`` seconds the server's resident memory is read from ``/proc/PID/status``, and
+that of its fit worker processes together (``--server subprocess``). ``--roles check`` (a
+comma-separated subset) leaves the other roles' clients idle: the check latency without the
+rest of the load.
 Prints a table (requests, statuses and p50/p95/p99 latency per kind; 5xx; RSS over time; pose
 differences) and writes ``results/bench_service_load.json``; the server's stderr (its JSON access
 log) goes to ``results/bench_service_load.server.log``. Targets (reported, not asserted): no 5xx,
@@ -32,6 +35,7 @@ Usage::
 
     python benchmarks/bench_service_load.py [--seconds 180] [--clients 32] [--think-s 0.1]
         [--n 10000] [--frames 6] [--server subprocess|thread] [--model MODEL.json]
+        [--roles check,track,bad,slow] [--cloud-body raw|json]
         [--out results/bench_service_load.json]
 
 Without ``--model``, the model of ``benchmarks/bench_service.py`` is used (fitted and cached
@@ -85,12 +89,18 @@ class Fixture:
     inside: np.ndarray  # model.contains of what the server decodes from ``raw``
     calibration: str
     T: list[list[float]]
-    frames: list[bytes]  # JSON bodies {"points", "frame"}
+    frames: list[tuple[bytes, dict[str, str], str]]  # (body, headers, query) per frame
     reference: list[dict[str, Any]]  # in-process poses of those frames
 
 
-def build_fixture(model_path: Path, n: int, n_frames: int) -> tuple[Fixture, Any]:
-    """The request bodies, the expected check answers and the in-process reference poses."""
+def build_fixture(
+    model_path: Path, n: int, n_frames: int, cloud_body: str = "raw"
+) -> tuple[Fixture, Any]:
+    """The request bodies, the expected check answers and the in-process reference poses.
+
+    ``cloud_body``: ``raw`` sends each frame's cloud as float32 (``application/octet-stream``,
+    ``X-Shape: N,3``, ``?frame=``), ``json`` as ``{"points", "frame"}``; the reference tracks
+    the points as the server decodes them."""
     import cv2
     import torch
 
@@ -120,15 +130,24 @@ def build_fixture(model_path: Path, n: int, n_frames: int) -> tuple[Fixture, Any
             c: cv2.cvtColor(cv2.imread(str(sd.image_path(c, f))), cv2.COLOR_BGR2RGB) for c in cams
         }
         clouds.append(np.asarray(frame_point_cloud(imgs, rig, cfg.stereo).points, np.float64))
-    bodies = [
-        orjson.dumps({"points": c, "frame": int(f)}, option=orjson.OPT_SERIALIZE_NUMPY)
-        for f, c in zip(frames, clouds, strict=True)
-    ]
+    bodies, served_clouds = [], []
+    for f, cloud in zip(frames, clouds, strict=True):
+        if cloud_body == "raw":
+            raw = cloud.astype("<f4").tobytes()
+            head = {"content-type": "application/octet-stream", "x-shape": f"{len(cloud)},3"}
+            bodies.append((raw, head, f"?frame={int(f)}"))
+            pts = np.frombuffer(raw, "<f4").reshape(-1, 3).astype(np.float64)  # as served
+        else:
+            body = orjson.dumps(
+                {"points": cloud, "frame": int(f)}, option=orjson.OPT_SERIALIZE_NUMPY
+            )
+            bodies.append((body, {"content-type": "application/json"}, ""))
+            pts = np.asarray(orjson.loads(body)["points"], dtype=np.float64)  # as the server parses
+        served_clouds.append(pts)
     viewpoints = np.stack([c.center_mm for c in rig.cameras])
     tracker = make_tracker(ArmBody(), cfg.fit, model, viewpoints_mm=viewpoints)
     reference = []
-    for f, body in zip(frames, bodies, strict=True):
-        pts = np.asarray(orjson.loads(body)["points"], dtype=np.float64)  # as the server parses
+    for f, pts in zip(frames, served_clouds, strict=True):
         reference.append(tracker.step(int(f), pts, T).to_dict())
     fx = Fixture(
         raw=q32.tobytes(),
@@ -298,6 +317,8 @@ class Load:
     def run_client(self, i: int) -> None:
         rng = random.Random(1000 + i)
         role = ROLES[i % len(ROLES)]
+        if role not in self.args.roles:
+            return  # the role is switched off (--roles): the client stays idle
         steps = {
             "check": self.check_round,
             "track": self.track_round,
@@ -337,14 +358,14 @@ class Load:
             return
         sid = r.json()["id"]
         diffs = []
-        for body_f, want in zip(fx.frames, fx.reference, strict=True):
+        for (body_f, head_f, query_f), want in zip(fx.frames, fx.reference, strict=True):
             think()
             r = self.timed(
                 "session frame (cloud)",
-                lambda b=body_f: c.post(
-                    f"/v1/sessions/{sid}/frames",
+                lambda b=body_f, h=head_f, q=query_f: c.post(
+                    f"/v1/sessions/{sid}/frames{q}",
                     content=b,
-                    headers={"content-type": "application/json"},
+                    headers=h,
                 ),
                 {200},
             )
@@ -474,6 +495,33 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+def descendants(pid: int) -> list[int]:
+    """Process ids of ``pid``'s children, grandchildren, ... (the server's fit workers and the
+    forkserver that starts them), from ``/proc/PID/task/*/children``."""
+    out, todo = [], [pid]
+    while todo:
+        p = todo.pop()
+        for task in Path(f"/proc/{p}/task").glob("*"):
+            try:
+                kids = [int(k) for k in (task / "children").read_text().split()]
+            except OSError:
+                continue
+            out += kids
+            todo += kids
+    return out
+
+
+def workers_rss_mb(pid: int) -> float:
+    """Resident memory of ``pid``'s descendants together, MiB (0 when none)."""
+    total = 0.0
+    for k in descendants(pid):
+        try:
+            total += rss_mb(k)
+        except (OSError, RuntimeError):
+            pass  # ended meanwhile
+    return total
+
+
 def rss_mb(pid: int) -> float:
     """Resident memory of process ``pid`` in MiB (``/proc/PID/status``, VmRSS)."""
     for line in Path(f"/proc/{pid}/status").read_text().splitlines():
@@ -561,7 +609,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     from bench_service import model_path as default_model_path
 
     path = default_model_path(args.model)
-    fx, _ = build_fixture(path, args.n, args.frames)
+    fx, _ = build_fixture(path, args.n, args.frames, args.cloud_body)
     rng = random.Random(0)
     tokens = [secrets.token_urlsafe(24) + f"{rng.random():.6f}"[2:] for _ in range(args.clients)]
     args.out.parent.mkdir(parents=True, exist_ok=True)
@@ -569,12 +617,15 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     with serve(args.server, path, tokens, log_path) as (url, pid):
         load = Load(url, tokens, fx, args)
         rss: list[tuple[float, float]] = []
+        workers_rss: list[tuple[float, float]] = []  # the fit worker processes, together
         t0 = time.monotonic()
         done = threading.Event()
 
         def sample() -> None:
             while not done.is_set():
                 rss.append((round(time.monotonic() - t0, 1), round(rss_mb(pid), 1)))
+                if args.server == "subprocess":
+                    workers_rss.append((rss[-1][0], round(workers_rss_mb(pid), 1)))
                 done.wait(args.rss_every)
 
         threads = [threading.Thread(target=load.run_client, args=(i,)) for i in range(args.clients)]
@@ -586,6 +637,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             t.join()
         elapsed = time.monotonic() - t0
         rss.append((round(elapsed, 1), round(rss_mb(pid), 1)))
+        if args.server == "subprocess":
+            workers_rss.append((rss[-1][0], round(workers_rss_mb(pid), 1)))
         done.set()
         sampler.join()
     kinds = load.rec.summary()
@@ -609,7 +662,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "server": {"mode": args.server, "url": url},
         "elapsed_s": round(elapsed, 1),
         "roles": {
-            r: sum(ROLES[i % len(ROLES)] == r for i in range(args.clients)) for r in set(ROLES)
+            r: sum(ROLES[i % len(ROLES)] == r for i in range(args.clients))
+            for r in sorted(set(args.roles))
         },
         "requests": sum(k["count"] for k in kinds.values()),
         "kinds": kinds,
@@ -617,6 +671,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "unexpected": rec.unexpected,
         "check_mismatches": rec.check_mismatches,
         "rss_mb": rss,
+        "workers_rss_mb": workers_rss,
         "rss": {
             "start_mb": rss[0][1],
             "settled_at_s": round(settle, 1),
@@ -667,6 +722,11 @@ def print_table(doc: dict[str, Any]) -> None:
         f"{r['growth_after_settling_mb']} MiB"
     )
     print("RSS over time (s: MiB): " + ", ".join(f"{t:g}: {m:g}" for t, m in doc["rss_mb"]))
+    if doc.get("workers_rss_mb"):
+        print(
+            "fit workers' RSS together (s: MiB): "
+            + ", ".join(f"{t:g}: {m:g}" for t, m in doc["workers_rss_mb"])
+        )
     print(
         f"poses: {p['sessions_compared']} sessions, {p['frames_compared']} frames compared with "
         f"in-process tracking, max |difference| {p['max_abs_difference']:.3g} "
@@ -684,9 +744,23 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--frames", type=int, default=6, help="frames per tracking session")
     ap.add_argument("--rss-every", type=float, default=5.0, help="RSS sampling period, s")
     ap.add_argument("--server", choices=("subprocess", "thread"), default="subprocess")
+    ap.add_argument(
+        "--roles",
+        default=",".join(sorted(set(ROLES))),
+        help="comma-separated roles that run (the others' clients stay idle), e.g. check",
+    )
     ap.add_argument("--model", type=Path, default=None)
+    ap.add_argument(
+        "--cloud-body",
+        choices=("raw", "json"),
+        default="raw",
+        help="frames as raw float32 clouds (application/octet-stream) or JSON",
+    )
     ap.add_argument("--out", type=Path, default=REPO / "results" / "bench_service_load.json")
     args = ap.parse_args(argv)
+    args.roles = tuple(r.strip() for r in args.roles.split(",") if r.strip())
+    if not args.roles or set(args.roles) - set(ROLES):
+        ap.error(f"--roles: expected a comma-separated subset of {sorted(set(ROLES))}")
     if args.clients < 1 or args.seconds <= 0 or args.frames < 1 or args.n < 1:
         ap.error("--clients, --seconds, --frames and --n must be positive")
     return args

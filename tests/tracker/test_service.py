@@ -96,7 +96,9 @@ def base_url(model) -> Iterator[str]:  # type: ignore[no-untyped-def]
     """A live server: models 'quick' (the default) and 'copy' (the same model), 4 MiB limit."""
     from armtrack.tracker.service import create_app
 
-    app = create_app({"quick": model, "copy": model}, max_request_bytes=MAX_BYTES, fit_workers=2)
+    app = create_app(  # fitted in threads: tests patch the fit (worker processes: test_service_workers)
+        {"quick": model, "copy": model}, max_request_bytes=MAX_BYTES, fit_workers=2, fit_processes=0
+    )
     with serving(app) as (url, _):
         yield url
 

@@ -385,7 +385,7 @@ def test_shutdown_finishes_a_running_fit(model, monkeypatch: pytest.MonkeyPatch)
         return {"session": self.id, "frame": frame, "pose": None}
 
     monkeypatch.setattr(Session, "fit_frame", slow_fit)
-    app = create_app({"quick": model}, fit_workers=1, warm_lookup=False)
+    app = create_app({"quick": model}, fit_workers=1, fit_processes=0, warm_lookup=False)
     result: dict[str, object] = {}
     with serving(app, timeout_graceful_shutdown=30) as (url, server), _client(url) as c:
         sid = _open(c)
@@ -542,7 +542,9 @@ def test_a_fit_past_its_budget_answers_504_and_leaves_the_session(
 
     monkeypatch.setattr(SequenceTracker, "step", gated_step)
     clouds = _clouds(2, seed=50)
-    app = create_app({"quick": model}, fit_workers=1, fit_timeout_s=3.0, warm_lookup=False)
+    app = create_app(
+        {"quick": model}, fit_workers=1, fit_processes=0, fit_timeout_s=3.0, warm_lookup=False
+    )
     with serving(app) as (url, _), _client(url) as c:
         s = c.post("/v1/sessions", json={**SESSION, "config": ["fit.max_iter=4"]}).json()
         frames = f"/v1/sessions/{s['id']}/frames"

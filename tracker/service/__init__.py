@@ -21,7 +21,10 @@ Endpoints:
   point-cloud-only sessions), body mapping, ``T_world_thorax`` (4×4 mm), ``limits`` (a model
   name; key left out: the default model; ``null``: no model, ``fit.prior=none``), ``config``
   (``KEY=VALUE`` TrackConfig overrides), ``initial_pose`` → ``{"id", "cameras", ...}`` (201).
-* ``POST /v1/sessions/{id}/frames`` — a point cloud ``{"points": (N, 3)}`` (JSON), or a frame-set
+* ``POST /v1/sessions/{id}/frames`` — a point cloud ``{"points": (N, 3)}`` (JSON; or raw
+  little-endian floats, ``application/octet-stream`` with ``X-Shape: N,3``, ``X-Dtype``, the frame
+  number as ``?frame=n`` and the torso pose as the header ``X-T-World-Thorax`` (JSON 4×4),
+  which skips the JSON parse), or a frame-set
   of images: ``multipart/form-data`` with one PNG/JPEG file per camera (field name = camera
   name) or JSON ``{"images": {camera: base64}}``; ``frame`` (required, increasing) and optional
   ``T_world_thorax`` → ``{"pose": FramePose dict, "cloud_points", "timings_s"}``.
@@ -66,10 +69,16 @@ Choices:
   (time, method, route template, status, duration_ms, client, session) — no headers, query
   strings or bodies; ``armtrack serve`` writes it to stderr (``--no-access-log``).
 * **Shutdown**: on SIGINT/SIGTERM uvicorn stops accepting connections and waits up to
-  ``--shutdown-timeout-s`` (60) for running requests, fits included, to answer.
-* **Concurrency**: big parses and model queries run in a thread pool; frames are fitted in a
-  pool of ``fit_workers`` threads, one frame of a session at a time (an :class:`asyncio.Lock`
-  per session), so the event loop keeps answering (``/healthz`` included) during fits.
+  ``--shutdown-timeout-s`` (60) for running requests, fits included, to answer; then the
+  worker processes stop after the fits already sent to them. An expired or deleted session's
+  state is dropped from its worker too.
+* **Concurrency**: model queries run in a thread pool; each session lives in one of
+  ``fit_workers`` worker processes (:mod:`armtrack.tracker.service.workers`; one torch thread
+  each, ``os.nice`` 10 below the server), which fits its frames one at a time (an
+  :class:`asyncio.Lock` per session): fits neither hold the server's GIL nor win its cores from
+  the limit checks, and the event loop keeps answering (``/healthz`` included) during fits.
+  A worker that dies is restarted; its sessions' state is lost: the frame in flight answers
+  503, the sessions 410 from then on. ``create_app(fit_processes=0)`` fits in server threads.
 * **Frame numbers are the client's**: requests posted at the same time reach a session in any
   order, so the service cannot number them by arrival; ``frame`` is required (422 without it)
   and must exceed the session's last (409 otherwise). A client that posts frames concurrently

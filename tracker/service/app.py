@@ -34,6 +34,7 @@ from armtrack.limits.rotations import geodesic_angle, quaternion_to_matrix
 from armtrack.tracker.fitting.sequence import TrackConfig
 from armtrack.tracker.service import schemas as S
 from armtrack.tracker.service.budget import fit_under_budget
+from armtrack.tracker.service.frames import read_frame
 from armtrack.tracker.service.http import (
     BodySizeLimit,
     BodyTimeout,
@@ -41,8 +42,6 @@ from armtrack.tracker.service.http import (
     doc_body,
     error_response,
     format_validation,
-    int_field,
-    json_field,
     json_response,
     media_type,
     thread_setter,
@@ -51,15 +50,13 @@ from armtrack.tracker.service.parse import (
     ServiceError,
     as_array,
     as_orientations,
-    as_points,
-    as_transform,
-    decode_base64,
     loads_object,
     parse_octet_stream,
 )
 from armtrack.tracker.service.security import AccessLog, BearerAuth
 from armtrack.tracker.service.sessions import SessionStore
 from armtrack.tracker.service.upper_sessions import build_any_session
+from armtrack.tracker.service.workers import FitPool
 
 __all__ = ["DEFAULT_MAX_REQUEST_BYTES", "create_app", "load_models"]
 
@@ -111,6 +108,8 @@ def create_app(
     max_session_bytes: int | None = None,
     fit_timeout_s: float | None = None,
     body_timeout_s: float | None = 60.0,
+    fit_processes: int | None = None,
+    fit_nice: int = 10,
 ) -> FastAPI:
     """Build the tracking service's FastAPI app.
 
@@ -133,8 +132,14 @@ def create_app(
             the route started reading it answers 408 (``None``: no limit): slow or stalled
             uploads do not hold connections for ever.
         max_sessions: open sessions allowed at once, all clients together (429 beyond).
-        fit_workers: frames fitted at the same time (worker threads; default: CPU count, at
-            most 4). Frames of one session are always fitted one after another.
+        fit_workers: frames fitted at the same time (default: CPU count, at most 4). Frames of
+            one session are always fitted one after another.
+        fit_processes: worker processes that hold the sessions and fit their frames
+            (:mod:`armtrack.tracker.service.workers`; ``None``: ``fit_workers``); 0 fits in
+            threads of the server's own process (then fits compete with the limit checks
+            for the GIL).
+        fit_nice: how much lower the worker processes' CPU priority is (``os.nice``), so
+            that request handlers win the cores over fits.
         threads: set torch's intra-op threads and OpenCV's threads to this (process-wide);
             ``None`` leaves them as they are. ``armtrack serve`` passes 1 by default: parallel
             sessions then use one core each instead of fighting over all of them.
@@ -186,12 +191,27 @@ def create_app(
         cv2.setNumThreads(int(threads))
     set_threads = thread_setter(threads)
     set_threads()
+    workers = int(fit_workers or min(4, os.cpu_count() or 1))
+    processes = workers if fit_processes is None else int(fit_processes)
+    if processes < 0:
+        raise ValueError(f"fit_processes: expected 0 or more, got {fit_processes}")
+    pool = (  # built before the lookup grids: the workers get the models as loaded
+        FitPool(
+            processes,
+            loaded,
+            base_cfg,
+            threads=1 if threads is None else int(threads),
+            nice=fit_nice,
+            on_lost=lambda ids, why: store.expire(ids, why),
+        )
+        if processes
+        else None
+    )
     if warm_lookup:
         ident = torch.zeros(_LOOKUP_WARM_BATCH, 4, dtype=torch.float64)
         ident[:, 0] = 1.0
         for m in loaded.values():
             m.contains(ident)
-    workers = int(fit_workers or min(4, os.cpu_count() or 1))
     if not (math.isfinite(sweep_interval_s) and sweep_interval_s > 0):
         raise ValueError(f"sweep_interval_s: expected a positive number, got {sweep_interval_s}")
     store = SessionStore(
@@ -200,9 +220,12 @@ def create_app(
         ttl_s=session_ttl_s,
         idle_s=session_idle_s,
         clock=clock,
+        on_close=lambda s: s.close(),
     )
-    executor = ThreadPoolExecutor(
-        max_workers=workers, thread_name_prefix="armtrack-fit", initializer=set_threads
+    executor = ThreadPoolExecutor(  # with worker processes, its threads only wait for them
+        max_workers=workers if pool is None else max(workers, max_sessions),
+        thread_name_prefix="armtrack-fit",
+        initializer=set_threads,
     )
     registry: dict[str, Any] = {}
 
@@ -219,11 +242,15 @@ def create_app(
                 await asyncio.sleep(sweep_interval_s)
                 store.sweep()
 
+        if pool is not None:
+            await asyncio.to_thread(pool.start)
         sweeper = asyncio.create_task(sweep_forever())
         try:
             yield
         finally:
             sweeper.cancel()
+            if pool is not None:  # after uvicorn's wait for running requests: fits are done
+                await asyncio.to_thread(pool.close)
             executor.shutdown(wait=False, cancel_futures=True)
             gc.unfreeze()
 
@@ -234,6 +261,7 @@ def create_app(
         lifespan=lifespan,
     )
     app.state.models, app.state.sessions, app.state.executor = loaded, store, executor
+    app.state.fit_pool = pool
     app.add_middleware(BodyTimeout, timeout_s=body_timeout_s)
     app.add_middleware(BodySizeLimit, limit=max_request_bytes, routes=body_routes)
     app.add_middleware(BearerAuth, tokens=tokens)  # before the body is read
@@ -331,6 +359,7 @@ def create_app(
                 "fit_timeout_s": fit_timeout_s,
                 "torch_threads": torch.get_num_threads(),
                 "fit_workers": workers,
+                "fit_processes": processes,
             }
         )
 
@@ -429,13 +458,18 @@ def create_app(
             req = S.SessionCreate.model_validate(data)
         except ValidationError as err:
             raise ServiceError(422, format_validation(err.errors())) from None
-        session = await run_in_threadpool(
-            build_any_session, req, set(req.model_fields_set), loaded, base_cfg
-        )
-        store.add(session, client_of(request))
+        if pool is None:
+            session: Any = await run_in_threadpool(
+                build_any_session, req, set(req.model_fields_set), loaded, base_cfg
+            )
+        else:
+            session = await run_in_threadpool(pool.create, data, set(req.model_fields_set))
+        try:
+            store.add(session, client_of(request))
+        except ServiceError:
+            session.close()
+            raise
         request.state.session = session.id
-        from armtrack.config import config_to_dict
-
         return json_response(
             {
                 "id": session.id,
@@ -443,7 +477,7 @@ def create_app(
                 "limits": session.limits_name,
                 "prior": session.prior,
                 "tracker": session.kind,
-                "config": config_to_dict(session.cfg),
+                "config": session.config,
             },
             201,
         )
@@ -478,6 +512,7 @@ def create_app(
                         {"$ref": "#/components/schemas/FrameImagesRequest"},
                     ]
                 },
+                "application/octet-stream": S.OCTET_CLOUD,
                 "multipart/form-data": {
                     "type": "object",
                     "description": "One file per camera of the session (field name = camera "
@@ -490,75 +525,15 @@ def create_app(
     )
     async def post_frame(session_id: str, request: Request) -> Response:
         """Fit one frame, warm-started from the session's last: a point cloud (JSON
-        ``{"points": [[x, y, z], ...], "frame": n}``, world mm) or a frame-set of images
+        ``{"points": [[x, y, z], ...], "frame": n}``, world mm; or raw floats,
+        ``application/octet-stream`` with ``X-Shape: N,3``, ``?frame=n`` and optionally
+        ``X-T-World-Thorax``, which skips the JSON parse) or a frame-set of images
         (multipart, one file per camera; or JSON ``{"images": {camera: base64}, "frame": n}``)
         turned into a cloud by stereo. ``frame`` is required and must increase: frames posted
         at the same time are fitted one after another, in the order they get the session.
         Answers the FramePose (NaN → null)."""
         session = store.get(session_id, client_of(request))
-        media = media_type(request)
-        frame_raw: Any = None
-        T_raw: Any = None
-        points = None
-        files: dict[str, bytes] | None = None
-        if media == "multipart/form-data":
-            n_cams = max(len(session.rig.names) if session.rig else 0, 1)
-            form = await request.form(
-                max_files=n_cams + 8, max_fields=16, max_part_size=max_request_bytes
-            )
-            try:
-                files = {}
-                for key, value in form.multi_items():
-                    if isinstance(value, str):
-                        if key == "frame":
-                            frame_raw = int_field(value, "frame")
-                        elif key == "T_world_thorax":
-                            T_raw = json_field(value, "T_world_thorax")
-                        else:
-                            raise ServiceError(
-                                422,
-                                f"form field {key!r}: expected an image file (field name = "
-                                "camera name) or the text fields frame, T_world_thorax",
-                            )
-                    else:
-                        if key in files:
-                            raise ServiceError(422, f"images: camera {key!r} sent twice")
-                        files[key] = await value.read()
-            finally:
-                await form.close()
-        elif media in ("application/json", ""):
-            data = loads_object(await request.body())
-            kinds = [k for k in ("points", "images") if k in data]
-            if len(kinds) != 1:
-                raise ServiceError(
-                    422,
-                    "give exactly one of 'points' (N, 3) world mm or 'images' {camera: base64}, "
-                    "or send a multipart frame-set",
-                )
-            unknown = sorted(set(data) - {"points", "images", "frame", "T_world_thorax"})
-            if unknown:
-                raise ServiceError(
-                    422, f"unknown keys {unknown}; expected points or images, frame, T_world_thorax"
-                )
-            frame_raw, T_raw = data.get("frame"), data.get("T_world_thorax")
-            if "points" in data:
-                points = as_points(data["points"])
-            else:
-                imgs = data["images"]
-                if not isinstance(imgs, dict):
-                    raise ServiceError(422, "images: expected an object {camera name: base64}")
-                files = {str(k): decode_base64(v, f"images[{k!r}]") for k, v in imgs.items()}
-        else:
-            raise ServiceError(
-                415,
-                f"Content-Type {media!r} not supported; send application/json (points or "
-                "base64 images) or multipart/form-data (one file per camera)",
-            )
-        if frame_raw is None:
-            session.next_frame(None)  # 422: concurrent frames arrive in any order, so number them
-        if isinstance(frame_raw, bool) or not isinstance(frame_raw, int) or frame_raw < 0:
-            raise ServiceError(422, f"frame: expected a non-negative integer, got {frame_raw!r}")
-        T = None if T_raw is None else as_transform(T_raw, "T_world_thorax")
+        frame_raw, points, files, T = await read_frame(request, session, max_request_bytes)
         result = await fit_under_budget(
             session, store, executor, frame_raw, (points, files, T), fit_timeout_s
         )

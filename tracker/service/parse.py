@@ -23,6 +23,7 @@ __all__ = [
     "as_array",
     "as_orientations",
     "as_points",
+    "as_points_array",
     "as_transform",
     "decode_base64",
     "decode_image",
@@ -184,6 +185,20 @@ def as_points(value: object, name: str = "points") -> np.ndarray:
         ServiceError: 422 for a wrong shape, non-numbers or NaN/inf.
     """
     return as_array(value, name, (3,), "[x, y, z] points in world mm")
+
+
+def as_points_array(a: np.ndarray, name: str = "body") -> np.ndarray:
+    """A decoded raw cloud (:func:`parse_octet_stream`) checked as ``(N, 3)`` finite world mm.
+
+    Raises:
+        ServiceError: 422 for another shape or NaN/inf.
+    """
+    if a.ndim != 2 or a.shape[1] != 3:
+        raise ServiceError(
+            422, f"{name}: expected X-Shape N,3 ([x, y, z] points in world mm), got {a.shape}"
+        )
+    _check_finite(a, name)
+    return a
 
 
 def as_transform(value: object, name: str) -> np.ndarray:

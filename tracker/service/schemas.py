@@ -13,6 +13,7 @@ from pydantic import BaseModel, ConfigDict, Field
 __all__ = [
     "DESCRIPTION",
     "OCTET_BODY",
+    "OCTET_CLOUD",
     "CheckRequest",
     "CheckResponse",
     "ErrorResponse",
@@ -65,7 +66,10 @@ class Health(BaseModel):
     body_limits: dict[str, int] = Field(description="Largest accepted body by path, bytes.")
     fit_timeout_s: float | None = Field(description="A fit's time budget (504 beyond), s.")
     torch_threads: int = Field(description="torch intra-op threads of this process.")
-    fit_workers: int = Field(description="Frames fitted at the same time (worker threads).")
+    fit_workers: int = Field(description="Frames fitted at the same time.")
+    fit_processes: int = Field(
+        description="Worker processes holding the sessions (0: fitted in server threads)."
+    )
 
 
 class _Orientations(BaseModel):
@@ -299,6 +303,13 @@ class FrameResponse(BaseModel):
 
 
 #: OpenAPI schema of the raw-float bodies of the limit queries.
+OCTET_CLOUD = {
+    "type": "string",
+    "format": "binary",
+    "description": "A point cloud as raw little-endian floats, (N, 3) world mm, row-major; "
+    "headers X-Shape ('N,3') and X-Dtype (float32 default, float64); the query parameter "
+    "'frame' (required, increasing) and optionally the header X-T-World-Thorax (JSON 4×4).",
+}
 OCTET_BODY = {
     "type": "string",
     "format": "binary",

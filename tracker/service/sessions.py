@@ -17,10 +17,8 @@ import logging
 import math
 import secrets
 import tempfile
-import threading
 import time
-from collections import OrderedDict
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -37,6 +35,7 @@ from armtrack.tracker.sensing.cameras import CalibrationError, Rig, read_calibra
 from armtrack.tracker.service.budget import FitBudget
 from armtrack.tracker.service.parse import ServiceError, as_transform, decode_image
 from armtrack.tracker.service.schemas import SessionCreate
+from armtrack.tracker.service.store import RETRY_BACKOFF_S, SessionStore
 from armtrack.tracker.stages import check_limits_model, make_tracker
 
 __all__ = [
@@ -44,6 +43,7 @@ __all__ = [
     "Session",
     "SessionStore",
     "build_session",
+    "check_next_frame",
     "read_calibration_text",
     "rig_from_request",
     "session_model",
@@ -68,6 +68,29 @@ def read_calibration_text(text: str) -> Rig:
             return read_calibration(path)
         except CalibrationError as err:
             raise ServiceError(422, str(err).replace(str(path), "calibration")) from None
+
+
+def check_next_frame(last_frame: int | None, frame: int | None) -> int:
+    """Check a client's frame number against a session's last: required (requests posted at the
+    same time arrive in any order, so the service cannot number them) and after the last.
+
+    Raises:
+        ServiceError: 422 without a number, 409 when it does not follow the last frame.
+    """
+    if frame is None:
+        nxt = 0 if last_frame is None else last_frame + 1
+        raise ServiceError(
+            422,
+            f"frame: required; give each frame its number (the next one here is {nxt}, "
+            "frames in increasing order)",
+        )
+    if last_frame is not None and frame <= last_frame:
+        raise ServiceError(
+            409,
+            f"frame {frame}: the session is already at frame {last_frame}; frames must "
+            "come in increasing order",
+        )
+    return int(frame)
 
 
 @dataclass(eq=False)
@@ -103,6 +126,19 @@ class Session:
     :class:`~armtrack.tracker.fitting.upper_track.UpperBodyTracker`, ``cfg`` an UpperRunConfig)."""
 
     @property
+    def rig_cameras(self) -> int:
+        """Cameras of the session's calibration (0 without one)."""
+        return len(self.rig.names) if self.rig is not None else 0
+
+    @property
+    def config(self) -> dict[str, Any]:
+        """The resolved configuration as a dict (the answer of ``POST /v1/sessions``)."""
+        return config_to_dict(self.cfg)
+
+    def close(self) -> None:
+        """Nothing to release: the tracker lives in the server's process."""
+
+    @property
     def prior(self) -> str:
         """The resolved ``fit.prior`` (arm), or ``limits`` / ``none`` (upper)."""
         if self.kind == "upper":
@@ -110,26 +146,8 @@ class Session:
         return str(self.cfg.fit.prior)
 
     def next_frame(self, frame: int | None) -> int:
-        """Check the client's frame number: required (requests posted at the same time arrive
-        in any order, so the service cannot number them) and after the session's last frame.
-
-        Raises:
-            ServiceError: 422 without a number, 409 when it does not follow the last frame.
-        """
-        if frame is None:
-            nxt = 0 if self.last_frame is None else self.last_frame + 1
-            raise ServiceError(
-                422,
-                f"frame: required; give each frame its number (the next one here is {nxt}, "
-                "frames in increasing order)",
-            )
-        if self.last_frame is not None and frame <= self.last_frame:
-            raise ServiceError(
-                409,
-                f"frame {frame}: the session is already at frame {self.last_frame}; frames must "
-                "come in increasing order",
-            )
-        return int(frame)
+        """Check the client's frame number (:func:`check_next_frame`)."""
+        return check_next_frame(self.last_frame, frame)
 
     def decode_images(self, files: Mapping[str, bytes]) -> dict[str, np.ndarray]:
         """Check the camera names and decode one PNG/JPEG per camera into RGB images.
@@ -391,195 +409,3 @@ def rig_from_request(req: SessionCreate, stereo: Any) -> tuple[Rig | None, tuple
         raise ServiceError(422, f"calibration: a stereo pair cannot be rectified: {err}") from None
     cameras = tuple(sorted({c for pair in rig.pairs for c in pair}))
     return rig, cameras, np.stack([c.center_mm for c in rig.cameras])
-
-
-#: Seconds a client is told to wait (``Retry-After``) when every session it could wait for is
-#: busy fitting.
-RETRY_BACKOFF_S = 30
-_EXPIRED_MEMORY = 4096  # ids of expired sessions remembered (410 instead of 404)
-
-
-@dataclass(eq=False)
-class _Entry:
-    session: Session
-    client: str
-    opened: float
-    used: float
-
-
-class SessionStore:
-    """The open sessions by id (thread-safe), with lifetimes and caps.
-
-    A session expires ``ttl_s`` seconds after it was opened, or ``idle_s`` seconds after its
-    last request (a session fitting a frame never expires mid-fit: it is checked again after).
-    Expiry is checked on every access and by :meth:`sweep` (the app runs it periodically);
-    an expired session answers 410, an id never created (or deleted) 404. At most
-    ``max_sessions`` are open in all and ``per_client`` per client identity (see
-    :mod:`armtrack.tracker.service.security`); beyond, 429 with ``Retry-After``: the seconds
-    until the earliest idle session that would make room expires, else
-    :data:`RETRY_BACKOFF_S`.
-
-    A session belongs to the client that opened it: :meth:`get` and :meth:`remove` given
-    another client's identity answer 404, as for an id never created (not 403, and not 410
-    after expiry: another client learns nothing of a session's existence).
-
-    Args:
-        max_sessions: open sessions in all.
-        per_client: open sessions per client (``None``: ``max_sessions``).
-        ttl_s: lifetime of a session, seconds.
-        idle_s: idle timeout, seconds.
-        clock: monotonic seconds (injectable for tests).
-
-    Raises (from :meth:`add` / :meth:`get` / :meth:`remove`):
-        ServiceError: 429 when full, 404 for an unknown id, 410 for an expired one.
-    """
-
-    def __init__(
-        self,
-        max_sessions: int = 64,
-        *,
-        per_client: int | None = None,
-        ttl_s: float = 3600.0,
-        idle_s: float = 600.0,
-        clock: Callable[[], float] = time.monotonic,
-    ) -> None:
-        if max_sessions < 1:
-            raise ValueError(f"max_sessions: expected at least 1, got {max_sessions}")
-        per = max_sessions if per_client is None else int(per_client)
-        if per < 1:
-            raise ValueError(f"per_client: expected at least 1, got {per_client}")
-        for name, v in (("ttl_s", ttl_s), ("idle_s", idle_s)):
-            if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"{name}: expected a positive number of seconds, got {v}")
-        self.max_sessions, self.per_client = int(max_sessions), per
-        self.ttl_s, self.idle_s, self.clock = float(ttl_s), float(idle_s), clock
-        self._entries: dict[str, _Entry] = {}
-        self._expired: OrderedDict[str, tuple[str, str]] = OrderedDict()  # id → (why, client)
-        self._mutex = threading.Lock()
-
-    def __len__(self) -> int:
-        return len(self._entries)
-
-    def _expiry(self, e: _Entry) -> float:
-        return min(e.opened + self.ttl_s, e.used + self.idle_s)
-
-    def _why_expired(self, e: _Entry, now: float) -> str | None:
-        if getattr(e.session, "busy", False):
-            return None
-        if now >= e.opened + self.ttl_s:
-            return f"it was open for more than its lifetime of {self.ttl_s:g} s"
-        if now >= e.used + self.idle_s:
-            return f"it was idle for more than {self.idle_s:g} s"
-        return None
-
-    def _expire(self, session_id: str, why: str) -> None:
-        e = self._entries.pop(session_id)
-        self._expired[session_id] = (why, e.client)
-        while len(self._expired) > _EXPIRED_MEMORY:
-            self._expired.popitem(last=False)
-        log.info("session %s expired: %s", session_id, why)
-
-    def _sweep_locked(self, now: float) -> list[str]:
-        gone = []
-        for sid, e in list(self._entries.items()):
-            why = self._why_expired(e, now)
-            if why is not None:
-                self._expire(sid, why)
-                gone.append(sid)
-        return gone
-
-    def sweep(self) -> list[str]:
-        """Drop every expired session; their ids."""
-        with self._mutex:
-            return self._sweep_locked(self.clock())
-
-    def _retry_after(self, entries: list[_Entry], now: float) -> int:
-        idle = [self._expiry(e) - now for e in entries if not getattr(e.session, "busy", False)]
-        return max(1, math.ceil(min(idle))) if idle else RETRY_BACKOFF_S
-
-    def add(self, session: Session, client: str = "") -> None:
-        """Open ``session`` for ``client`` (its identity).
-
-        Raises:
-            ServiceError: 429 (with a ``Retry-After`` header) when the client or the server
-                has no room.
-        """
-        with self._mutex:
-            now = self.clock()
-            self._sweep_locked(now)
-            mine = [e for e in self._entries.values() if e.client == client]
-            if len(mine) >= self.per_client:
-                wait = self._retry_after(mine, now)
-                raise ServiceError(
-                    429,
-                    f"too many sessions for this client ({self.per_client} open); DELETE "
-                    f"finished ones first or retry in {wait} s",
-                    {"Retry-After": str(wait)},
-                )
-            if len(self._entries) >= self.max_sessions:
-                wait = self._retry_after(list(self._entries.values()), now)
-                raise ServiceError(
-                    429,
-                    f"too many sessions ({self.max_sessions} open); DELETE finished ones first "
-                    f"or retry in {wait} s",
-                    {"Retry-After": str(wait)},
-                )
-            self._entries[session.id] = _Entry(session, client, now, now)
-
-    def _lookup(self, session_id: str, now: float, client: str | None) -> _Entry:
-        e = self._entries.get(session_id)
-        if e is not None:
-            why = self._why_expired(e, now)
-            if why is not None:
-                self._expire(session_id, why)
-                e = None
-        if e is not None and client is not None and e.client != client:
-            e = None  # another client's session: answered as if it did not exist
-        if e is None:
-            why, owner = self._expired.get(session_id, (None, None))
-            if why is not None and (client is None or owner == client):
-                raise ServiceError(
-                    410,
-                    f"session {session_id!r} has expired ({why}); create a new one with "
-                    "POST /v1/sessions",
-                )
-            raise ServiceError(
-                404,
-                f"session {session_id!r} not found (never created, or deleted); create one with "
-                "POST /v1/sessions",
-            )
-        return e
-
-    def get(self, session_id: str, client: str | None = None) -> Session:
-        """The session, its idle clock restarted.
-
-        Args:
-            session_id: the id.
-            client: the asking client's identity (``None``: any; the app always passes it).
-
-        Raises:
-            ServiceError: 404 unknown or another client's, 410 expired.
-        """
-        with self._mutex:
-            now = self.clock()
-            e = self._lookup(session_id, now, client)
-            e.used = now
-            return e.session
-
-    def touch(self, session_id: str) -> None:
-        """Restart the idle clock of a session still open (after a fit); no-op otherwise."""
-        with self._mutex:
-            e = self._entries.get(session_id)
-            if e is not None:
-                e.used = self.clock()
-
-    def remove(self, session_id: str, client: str | None = None) -> Session:
-        """Close a session (``client`` as in :meth:`get`).
-
-        Raises:
-            ServiceError: 404 unknown or another client's, 410 expired.
-        """
-        with self._mutex:
-            e = self._lookup(session_id, self.clock(), client)
-            del self._entries[session_id]
-            return e.session

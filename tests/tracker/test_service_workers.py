@@ -1,0 +1,173 @@
+"""Sessions fitted in worker processes (:mod:`armtrack.tracker.service.workers`) over real HTTP:
+poses bit for bit as in-process, expiry drops the worker's state, a killed worker answers a
+clear error and is replaced, shutdown lets a running fit finish.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import threading
+import time
+
+import httpx
+import numpy as np
+import pytest
+
+from . import test_service as _svc
+from .test_fit import T_SCENE
+from .test_service import NODELAY, _clouds, _in_process, serving
+from .test_service_security import FakeClock
+
+model_path, model = _svc.model_path, _svc.model  # the module-scoped fixtures of test_service
+
+SESSION = {"T_world_thorax": T_SCENE.tolist(), "config": ["fit.max_iter=6"]}
+
+
+def _client(url: str) -> httpx.Client:
+    return httpx.Client(
+        base_url=url, timeout=60, transport=httpx.HTTPTransport(socket_options=NODELAY)
+    )
+
+
+def _wait(cond, what: str, timeout_s: float = 30.0) -> None:  # type: ignore[no-untyped-def]
+    deadline = time.monotonic() + timeout_s
+    while not cond():
+        assert time.monotonic() < deadline, what
+        time.sleep(0.02)
+
+
+def test_a_session_in_a_worker_process_tracks_bit_for_bit_as_in_process(model) -> None:  # type: ignore[no-untyped-def]
+    from armtrack.tracker.service import create_app
+
+    app = create_app({"quick": model}, fit_workers=1, fit_processes=1, threads=1, warm_lookup=False)
+    clouds = _clouds(3, seed=70)
+    with serving(app) as (url, _), _client(url) as c:
+        assert c.get("/healthz").json()["fit_processes"] == 1
+        s = c.post("/v1/sessions", json=SESSION).json()
+        frames, got = f"/v1/sessions/{s['id']}/frames", []
+        raw = {"content-type": "application/octet-stream", "x-dtype": "float64"}
+        for i, cloud in enumerate(clouds):
+            if i < 2:
+                r = c.post(frames, json={"points": cloud.tolist(), "frame": i})
+            else:  # a raw cloud, the torso pose in a header
+                head = {
+                    **raw,
+                    "x-shape": f"{len(cloud)},3",
+                    "x-t-world-thorax": json.dumps(T_SCENE.tolist()),
+                }
+                body = cloud.astype("<f8").tobytes()
+                bad = c.post(frames, content=body, headers=head)  # no ?frame=
+                assert bad.status_code == 422 and "frame: required" in bad.json()["detail"]
+                bad = c.post(
+                    f"{frames}?frame={i}",
+                    content=body,
+                    headers={**head, "x-shape": f"{len(cloud) * 3},1"},
+                )
+                assert bad.status_code == 422 and "X-Shape N,3" in bad.json()["detail"]
+                r = c.post(f"{frames}?frame={i}", content=body, headers=head)
+            assert r.status_code == 200, r.text
+            got.append(r.json()["pose"])
+        pid = app.state.fit_pool.pids()[0]
+        assert pid is not None and pid != os.getpid()
+    want = _in_process(model, s["config"], clouds)
+    for a, b in zip(got, want, strict=True):
+        a.pop("fit_time_s"), b.pop("fit_time_s")
+        assert a == b  # every other number, bit for bit (the JSON of both)
+
+
+def test_an_idle_session_is_dropped_from_its_worker(model) -> None:  # type: ignore[no-untyped-def]
+    from armtrack.tracker.service import create_app
+
+    clock = FakeClock()
+    app = create_app(
+        {"quick": model}, fit_workers=1, fit_processes=1, session_idle_s=30, clock=clock,
+        warm_lookup=False,
+    )  # fmt: skip
+    with serving(app) as (url, _), _client(url) as c:
+        pool = app.state.fit_pool
+        kept, gone = (c.post("/v1/sessions", json=SESSION).json()["id"] for _ in range(2))
+        assert sorted(pool.worker_sessions(0)) == sorted([kept, gone])
+        clock.advance(20)
+        assert c.get(f"/v1/sessions/{kept}").status_code == 200  # its idle clock restarts
+        clock.advance(15)
+        assert c.get(f"/v1/sessions/{gone}").status_code == 410
+        _wait(lambda: pool.worker_sessions(0) == [kept], "the expired session's state stayed")
+        assert c.delete(f"/v1/sessions/{kept}").status_code == 200
+        _wait(lambda: pool.worker_sessions(0) == [], "the deleted session's state stayed")
+
+
+def test_a_killed_worker_answers_410_for_its_sessions_and_is_replaced(model) -> None:  # type: ignore[no-untyped-def]
+    from armtrack.tracker.service import create_app
+
+    app = create_app({"quick": model}, fit_workers=1, fit_processes=1, warm_lookup=False)
+    cloud = _clouds(1, seed=80)[0].tolist()
+    with serving(app) as (url, _), _client(url) as c:
+        pool = app.state.fit_pool
+        sid = c.post("/v1/sessions", json=SESSION).json()["id"]
+        old = pool.pids()[0]
+        os.kill(old, signal.SIGKILL)
+        _wait(lambda: pool.pids()[0] not in (None, old), "the worker was not restarted")
+        r = c.post(f"/v1/sessions/{sid}/frames", json={"points": cloud, "frame": 0})
+        assert r.status_code == 410, r.text
+        assert "fit worker process stopped" in r.json()["detail"]
+        assert "create a new one" in r.json()["detail"]
+        s2 = c.post("/v1/sessions", json=SESSION)
+        assert s2.status_code == 201, s2.text
+        frames = f"/v1/sessions/{s2.json()['id']}/frames"
+        r = c.post(frames, json={"images": {"cam0": "aGVsbG8="}, "frame": 0})  # the worker's 422
+        assert r.status_code == 422 and "without a calibration" in r.json()["detail"]
+        r = c.post(frames, json={"points": cloud, "frame": 0})
+        assert r.status_code == 200, r.text
+
+
+def test_a_worker_killed_mid_fit_answers_503(model) -> None:  # type: ignore[no-untyped-def]
+    from armtrack.tracker.service.workers import FitPool, WorkerLost
+    from armtrack.tracker.stages import track_config
+
+    pool = FitPool(1, {"quick": model}, track_config(None))
+    try:
+        s = pool.create({**SESSION, "limits": None}, {*SESSION, "limits"})
+        big = np.concatenate(_clouds(1, seed=85) * 200)  # seconds of fitting
+
+        def kill_when_sent() -> None:
+            _wait(lambda: s.busy_sent(), "the fit was not sent")
+            os.kill(pool.pids()[0], signal.SIGKILL)
+
+        killer = threading.Thread(target=kill_when_sent)
+        killer.start()
+        with pytest.raises(WorkerLost) as err:
+            s.fit_frame(0, big, None, None)
+        killer.join()
+        assert err.value.status == 503 and "state is lost" in err.value.message
+        _wait(lambda: pool.pids()[0] is not None and s.worker.failed is None, "no restart")
+        s2 = pool.create({**SESSION, "limits": None}, {*SESSION, "limits"})
+        assert s2.fit_frame(0, _clouds(1, seed=86)[0], None, None)["frame"] == 0
+    finally:
+        pool.close()
+
+
+def test_shutdown_lets_a_running_fit_finish(model) -> None:  # type: ignore[no-untyped-def]
+    from armtrack.tracker.service.workers import FitPool
+    from armtrack.tracker.stages import track_config
+
+    pool = FitPool(1, {"quick": model}, track_config(None))
+    s = pool.create({**SESSION, "limits": None}, {*SESSION, "limits"})
+    cloud = _clouds(1, seed=90)[0]
+    out: dict[str, object] = {}
+
+    def fit() -> None:
+        out["result"] = s.fit_frame(0, cloud, None, None)
+
+    t = threading.Thread(target=fit)
+    t.start()
+    _wait(lambda: s.busy_sent(), "the fit was not sent")
+    pool.close()  # returns after the fit: the stop is queued behind it
+    t.join(30)
+    result = out["result"]
+    assert isinstance(result, dict) and result["frame"] == 0 and s.last_frame == 0
+    assert not s.worker.proc.is_alive()
+    with pytest.raises(Exception, match="shutting down"):
+        pool.create(dict(SESSION), set(SESSION))
+    np.testing.assert_equal(len(result["pose"]["shoulder_quaternion_wxyz"]), 4)
