@@ -572,6 +572,41 @@ BAD_SESSIONS = [
 ]
 
 
+def test_openapi_documents_raw_cloud_frames(client: httpx.Client) -> None:
+    """Issue 17: a client reading /openapi.json finds the raw cloud format, and its example runs."""
+    import re
+
+    op = client.get("/openapi.json").json()["paths"]["/v1/sessions/{session_id}/frames"]["post"]
+    text = op["description"]
+    for needle in ("application/octet-stream", "X-Shape: N,3", "?frame=n", "X-T-World-Thorax"):
+        assert needle in text, needle
+    assert (
+        "X-Shape"
+        in op["requestBody"]["content"]["application/octet-stream"]["schema"]["description"]
+    )
+    params = {(p["in"], p["name"]) for p in op["parameters"]}
+    assert {("path", "session_id"), ("query", "frame"), ("header", "X-Shape")} <= params
+    assert {("header", "X-Dtype"), ("header", "X-T-World-Thorax")} <= params
+    example = re.search(r"```python\n(.*?)```", text, re.S)
+    assert example, "no Python example in the frame route's description"
+    s = _new_session(client)
+    scope = {
+        "np": np,
+        "httpx": client,  # the example's httpx.post, against the test server
+        "json": json,
+        "url": "",
+        "session_id": s["id"],
+        "cloud_mm": _clouds(1, seed=3)[0],
+        "T_world_thorax": T_SCENE,
+    }
+    page = (REPO / "docs" / "service.md").read_text(encoding="utf-8")
+    assert example.group(0) in page, "docs/service.md's Python example differs from OpenAPI's"
+    exec(example.group(1), scope)
+    r = scope["r"]
+    assert r.status_code == 200 and r.json()["frame"] == 7, r.text
+    client.delete(f"/v1/sessions/{s['id']}")
+
+
 @pytest.mark.parametrize(
     ("case", "extra", "status", "needle"), BAD_SESSIONS, ids=[c[0] for c in BAD_SESSIONS]
 )

@@ -1,6 +1,7 @@
 """Sessions fitted in worker processes (:mod:`armtrack.tracker.service.workers`) over real HTTP:
 poses bit for bit as in-process, expiry drops the worker's state, a killed worker answers a
-clear error and is replaced, shutdown lets a running fit finish.
+clear error and is replaced, shutdown lets a running fit finish, a bad session body is answered
+by the server while the worker fits, ``armtrack serve --fit-nice`` reaches the workers.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import pytest
 
 from . import test_service as _svc
 from .test_fit import T_SCENE
-from .test_service import NODELAY, _clouds, _in_process, serving
+from .test_service import BAD_SESSIONS, NODELAY, _clouds, _in_process, serving
 from .test_service_security import FakeClock
 
 model_path, model = _svc.model_path, _svc.model  # the module-scoped fixtures of test_service
@@ -171,3 +172,101 @@ def test_shutdown_lets_a_running_fit_finish(model) -> None:  # type: ignore[no-u
     with pytest.raises(Exception, match="shutting down"):
         pool.create(dict(SESSION), set(SESSION))
     np.testing.assert_equal(len(result["pose"]["shoulder_quaternion_wxyz"]), 4)
+
+
+BAD_UPPER = [
+    ("upper body", {"tracker": "upper", "body": {}}, 422, "tracker=arm"),
+    ("upper sizes", {"tracker": "upper", "sizes": {"bogus_mm": 1}}, 422, "sizes"),
+    ("upper config", {"tracker": "upper", "config": ["track.fit.nope=1"]}, 422, "config"),
+    ("upper calibration", {"tracker": "upper", "calibration": "names: [a]\n"}, 422, "calibration"),
+]
+
+
+def test_bad_session_bodies_are_answered_while_the_worker_fits(model) -> None:  # type: ignore[no-untyped-def]
+    """Issue 17: the checks of a new session run in the server, not behind the worker's fits."""
+    from armtrack.tracker.service import create_app
+
+    app = create_app(
+        {"quick": model, "copy": model}, fit_workers=1, fit_processes=1, fit_nice=3,
+        warm_lookup=False,
+    )  # fmt: skip
+    entered, release = threading.Event(), threading.Event()
+    out: dict[str, object] = {}
+    with serving(app) as (url, _), _client(url) as c:
+        pool = app.state.fit_pool
+        worker = pool.workers[0]
+        pid = pool.pids()[0]
+        own = os.getpriority(os.PRIO_PROCESS, 0)
+        assert os.getpriority(os.PRIO_PROCESS, pid) == min(19, own + 3)  # create_app(fit_nice=3)
+        sid = c.post("/v1/sessions", json=SESSION).json()["id"]
+        exchange = worker._exchange
+
+        def held_fit(job):  # type: ignore[no-untyped-def]
+            if job.msg[0] == "fit":  # the worker is busy with this fit until released
+                entered.set()
+                release.wait(60)
+            return exchange(job)
+
+        worker._exchange = held_fit
+        cloud = _clouds(1, seed=95)[0].tolist()
+
+        def fit() -> None:
+            out["r"] = c.post(f"/v1/sessions/{sid}/frames", json={"points": cloud, "frame": 0})
+
+        t = threading.Thread(target=fit)
+        t.start()
+        try:
+            assert entered.wait(30), "the fit did not reach the worker"
+            held = time.monotonic()
+            for case, extra, status, needle in BAD_SESSIONS + BAD_UPPER:
+                t0 = time.monotonic()
+                body = (
+                    extra
+                    if "tracker" in extra
+                    else {"T_world_thorax": SESSION["T_world_thorax"], **extra}
+                )
+                r = c.post("/v1/sessions", json=body, timeout=10)
+                assert time.monotonic() - t0 < 5.0, case
+                assert r.status_code == status and needle in r.json()["detail"], (case, r.text)
+            assert t.is_alive()  # the frame is still held in the worker
+            assert time.monotonic() - held < 30.0
+        finally:
+            release.set()
+            t.join(60)
+        r = out["r"]
+        assert isinstance(r, httpx.Response) and r.status_code == 200, r
+        assert pool.worker_sessions(0) == [sid]  # no bad body reached the worker
+        assert c.get("/healthz").json()["sessions"] == 1
+
+
+def test_cli_serve_fit_nice_reaches_create_app(monkeypatch: pytest.MonkeyPatch) -> None:
+    import inspect
+    import re
+
+    import uvicorn
+    from typer.testing import CliRunner
+
+    import armtrack.tracker.service as service
+    from armtrack.cli import app
+
+    calls: list[dict[str, object]] = []
+    monkeypatch.setattr(service, "create_app", lambda *a, **kw: calls.append(kw) or object())
+    monkeypatch.setattr(uvicorn, "run", lambda *a, **kw: None)
+    monkeypatch.delenv("ARMTRACK_TOKEN", raising=False)
+    base = ["serve", "--port", "0", "--no-access-log"]
+    r = CliRunner().invoke(app, [*base, "--fit-nice", "5"])
+    assert r.exit_code == 0, r.output
+    assert calls[-1]["fit_nice"] == 5
+    r = CliRunner().invoke(app, base)
+    assert r.exit_code == 0, r.output
+    assert "fit_nice" not in calls[-1]  # create_app's default
+    n = len(calls)
+    for bad in ("-1", "20", "x"):
+        r = CliRunner().invoke(app, [*base, "--fit-nice", bad])
+        assert r.exit_code == 2 and "--fit-nice" in r.output, (bad, r.output)
+    assert len(calls) == n
+    default = inspect.signature(service.app.create_app).parameters["fit_nice"].default
+    text = CliRunner().invoke(app, ["serve", "--help"], env={"COLUMNS": "240"}).output
+    text = re.sub(r"[\s│]+", " ", text)
+    assert "limit checks keep their latency" in text
+    assert f"default: create_app's fit_nice ({default})" in text

@@ -5,13 +5,16 @@
                    [--token-file TOKENS] [--session-ttl-s 3600] [--session-idle-s 600]
                    [--max-sessions 64] [--max-sessions-per-client 8] [--shutdown-timeout-s 60]
                    [--max-limits-mb MB] [--max-session-mb 1] [--fit-timeout-s S]
+                   [--fit-nice N]
 
 Serves joint-limit queries (``/v1/limits/check``, ``/v1/limits/project``) against the models
 given with ``--limits`` (repeatable; the name defaults to the file's stem; the first is the
 default model) and tracking sessions (``/v1/sessions``) with the TrackConfig of ``--config`` as
 the base of every session. The API is described at ``/docs`` and ``/openapi.json``; see
 :mod:`armtrack.tracker.service`. ``--threads`` (default 1) sets torch's and OpenCV's threads: each
-concurrent fit then uses one core; ``--workers`` is how many frames are fitted at once.
+concurrent fit then uses one core; ``--workers`` is how many frames are fitted at once, in as
+many worker processes, whose CPU priority ``--fit-nice`` lowers so that the limit checks keep
+their latency while sessions fit.
 
 Security: every endpoint but ``/healthz`` needs ``Authorization: Bearer <token>`` when a token
 is set (``$ARMTRACK_TOKEN`` or ``--token-file``); without one the server listens on loopback
@@ -143,6 +146,17 @@ def serve(
             min=0.001,
         ),
     ] = None,
+    fit_nice: Annotated[
+        int | None,
+        typer.Option(
+            "--fit-nice",
+            help="CPU niceness added to the fit worker processes (os.nice; 0: the server's "
+            "priority), so that the limit checks keep their latency while sessions fit; "
+            "default: create_app's fit_nice (10).",
+            min=0,
+            max=19,
+        ),
+    ] = None,
     body_timeout_s: Annotated[
         float,
         typer.Option(
@@ -195,6 +209,7 @@ def serve(
             max_session_bytes=min(_mib(max_session_mb), _mib(max_request_mb)),
             fit_timeout_s=fit_timeout_s,
             body_timeout_s=body_timeout_s,
+            **({} if fit_nice is None else {"fit_nice": fit_nice}),
         )
     import uvicorn
 

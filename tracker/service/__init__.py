@@ -74,9 +74,12 @@ Choices:
   state is dropped from its worker too.
 * **Concurrency**: model queries run in a thread pool; each session lives in one of
   ``fit_workers`` worker processes (:mod:`armtrack.tracker.service.workers`; one torch thread
-  each, ``os.nice`` 10 below the server), which fits its frames one at a time (an
-  :class:`asyncio.Lock` per session): fits neither hold the server's GIL nor win its cores from
-  the limit checks, and the event loop keeps answering (``/healthz`` included) during fits.
+  each, ``os.nice`` ``--fit-nice`` (10) below the server), which fits its frames one at a time
+  (an :class:`asyncio.Lock` per session): fits neither hold the server's GIL nor win its cores
+  from the limit checks, and the event loop keeps answering (``/healthz`` included) during fits.
+  A new session's body is checked in the server first
+  (:func:`armtrack.tracker.service.upper_sessions.check_session`, the builder's own checks), so
+  a bad one is answered at once, not behind the fits queued in a worker.
   A worker that dies is restarted; its sessions' state is lost: the frame in flight answers
   503, the sessions 410 from then on. ``create_app(fit_processes=0)`` fits in server threads.
 * **Frame numbers are the client's**: requests posted at the same time reach a session in any

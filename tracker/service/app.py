@@ -55,7 +55,7 @@ from armtrack.tracker.service.parse import (
 )
 from armtrack.tracker.service.security import AccessLog, BearerAuth
 from armtrack.tracker.service.sessions import SessionStore
-from armtrack.tracker.service.upper_sessions import build_any_session
+from armtrack.tracker.service.upper_sessions import build_any_session, check_session
 from armtrack.tracker.service.workers import FitPool
 
 __all__ = ["DEFAULT_MAX_REQUEST_BYTES", "create_app", "load_models"]
@@ -458,12 +458,12 @@ def create_app(
             req = S.SessionCreate.model_validate(data)
         except ValidationError as err:
             raise ServiceError(422, format_validation(err.errors())) from None
+        fields = set(req.model_fields_set)
         if pool is None:
-            session: Any = await run_in_threadpool(
-                build_any_session, req, set(req.model_fields_set), loaded, base_cfg
-            )
-        else:
-            session = await run_in_threadpool(pool.create, data, set(req.model_fields_set))
+            session: Any = await run_in_threadpool(build_any_session, req, fields, loaded, base_cfg)
+        else:  # a bad body is answered here, not behind the fits queued in a worker
+            await run_in_threadpool(check_session, req, fields, loaded, base_cfg)
+            session = await run_in_threadpool(pool.create, data, fields)
         try:
             store.add(session, client_of(request))
         except ServiceError:
@@ -503,6 +503,7 @@ def create_app(
         response_model=S.FrameResponse,
         responses=_ERRORS,
         tags=["sessions"],
+        description=S.FRAME_DESCRIPTION,
         openapi_extra=doc_body(
             registry,
             {
@@ -521,17 +522,12 @@ def create_app(
                     "additionalProperties": {"type": "string", "format": "binary"},
                 },
             },
-        ),
+        )
+        | {"parameters": S.OCTET_CLOUD_PARAMETERS},
     )
     async def post_frame(session_id: str, request: Request) -> Response:
-        """Fit one frame, warm-started from the session's last: a point cloud (JSON
-        ``{"points": [[x, y, z], ...], "frame": n}``, world mm; or raw floats,
-        ``application/octet-stream`` with ``X-Shape: N,3``, ``?frame=n`` and optionally
-        ``X-T-World-Thorax``, which skips the JSON parse) or a frame-set of images
-        (multipart, one file per camera; or JSON ``{"images": {camera: base64}, "frame": n}``)
-        turned into a cloud by stereo. ``frame`` is required and must increase: frames posted
-        at the same time are fitted one after another, in the order they get the session.
-        Answers the FramePose (NaN → null)."""
+        """Fit one frame, warm-started from the session's last (the formats: the OpenAPI
+        description, :data:`armtrack.tracker.service.schemas.FRAME_DESCRIPTION`)."""
         session = store.get(session_id, client_of(request))
         frame_raw, points, files, T = await read_frame(request, session, max_request_bytes)
         result = await fit_under_budget(

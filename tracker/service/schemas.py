@@ -12,8 +12,10 @@ from pydantic import BaseModel, ConfigDict, Field
 
 __all__ = [
     "DESCRIPTION",
+    "FRAME_DESCRIPTION",
     "OCTET_BODY",
     "OCTET_CLOUD",
+    "OCTET_CLOUD_PARAMETERS",
     "CheckRequest",
     "CheckResponse",
     "ErrorResponse",
@@ -302,7 +304,7 @@ class FrameResponse(BaseModel):
     timings_s: dict[str, float] = Field(description="decode, stereo, fit seconds in the server.")
 
 
-#: OpenAPI schema of the raw-float bodies of the limit queries.
+#: OpenAPI schema of a raw-float cloud frame (``POST /v1/sessions/{id}/frames``).
 OCTET_CLOUD = {
     "type": "string",
     "format": "binary",
@@ -310,6 +312,78 @@ OCTET_CLOUD = {
     "headers X-Shape ('N,3') and X-Dtype (float32 default, float64); the query parameter "
     "'frame' (required, increasing) and optionally the header X-T-World-Thorax (JSON 4×4).",
 }
+#: OpenAPI parameters of a raw-float cloud frame: read by the route only for
+#: ``application/octet-stream`` bodies (JSON and multipart frames carry them in the body).
+OCTET_CLOUD_PARAMETERS = [
+    {
+        "name": "frame",
+        "in": "query",
+        "required": False,
+        "description": "application/octet-stream only (required there): the frame number, "
+        "increasing. JSON and multipart frames give 'frame' in the body.",
+        "schema": {"type": "integer", "minimum": 0},
+        "example": 7,
+    },
+    {
+        "name": "X-Shape",
+        "in": "header",
+        "required": False,
+        "description": "application/octet-stream only (required there): the cloud's shape "
+        "'N,3' (N points, x y z in world mm).",
+        "schema": {"type": "string", "pattern": "^[0-9]+,3$"},
+        "example": "2000,3",
+    },
+    {
+        "name": "X-Dtype",
+        "in": "header",
+        "required": False,
+        "description": "application/octet-stream only: float32 (the default) or float64, "
+        "little-endian.",
+        "schema": {"type": "string", "enum": ["float32", "float64"], "default": "float32"},
+    },
+    {
+        "name": "X-T-World-Thorax",
+        "in": "header",
+        "required": False,
+        "description": "application/octet-stream only, optional: this frame's torso pose, a "
+        "JSON 4×4 rigid transform thorax → world in mm (tracker=arm; default: the session's).",
+        "schema": {"type": "string"},
+        "example": "[[0,0,1,-180],[1,0,0,40],[0,1,0,50],[0,0,0,1]]",
+    },
+]
+#: OpenAPI description of ``POST /v1/sessions/{id}/frames`` (Markdown, shown at ``/docs``).
+FRAME_DESCRIPTION = """Fit one frame, warm-started from the session's last; answers its FramePose (NaN → null).
+Three ways to send a frame:
+
+* a point cloud as JSON: `{"points": [[x, y, z], ...], "frame": n}`, world mm, optionally
+  `"T_world_thorax"` (4×4);
+* a **raw cloud** (no JSON to encode or parse, for big clouds): `Content-Type:
+  application/octet-stream`, the body N×3 little-endian float32 (or float64 with
+  `X-Dtype: float64`), row-major, with the header `X-Shape: N,3`, the frame number as the
+  query parameter `?frame=n` and optionally the torso pose as the header `X-T-World-Thorax`
+  (JSON 4×4, mm);
+* a frame-set of images turned into a cloud by stereo: multipart, one PNG/JPEG file per
+  camera (field name = camera name) and the text field `frame`; or JSON
+  `{"images": {camera: base64}, "frame": n}`.
+
+`frame` is required and must increase: frames posted at the same time are fitted one after
+another, in the order they get the session (422 without it, 409 for one not after the last).
+
+A raw cloud from Python (numpy + httpx):
+
+```python
+pts = np.ascontiguousarray(cloud_mm, dtype="<f4")        # (N, 3) world mm
+r = httpx.post(
+    f"{url}/v1/sessions/{session_id}/frames?frame=7",
+    content=pts.tobytes(),
+    headers={
+        "Content-Type": "application/octet-stream",
+        "X-Shape": f"{len(pts)},3",
+        "X-T-World-Thorax": json.dumps(T_world_thorax.tolist()),  # optional
+    },
+)
+```
+"""
 OCTET_BODY = {
     "type": "string",
     "format": "binary",
@@ -329,8 +403,9 @@ ending _deg. Non-finite numbers are null. Every error is {"detail": message}.
 
 * `POST /v1/limits/check`, `POST /v1/limits/project`: batches of orientations, JSON or raw
   little-endian floats (application/octet-stream + X-Shape, X-Dtype).
-* `POST /v1/sessions` → id; `POST /v1/sessions/{id}/frames` with a point cloud (JSON) or a
-  frame-set of images (multipart, one PNG/JPEG per camera, field name = camera name; or JSON
+* `POST /v1/sessions` → id; `POST /v1/sessions/{id}/frames` with a point cloud (JSON, or
+  raw little-endian floats: application/octet-stream + X-Shape: N,3, ?frame=n and optionally
+  X-T-World-Thorax) or a frame-set of images (multipart, one PNG/JPEG per camera, field name = camera name; or JSON
   base64) and its `frame` number (required, increasing: concurrent requests arrive in any
   order); `GET` / `DELETE /v1/sessions/{id}`.
 """

@@ -24,7 +24,7 @@ from armtrack.tracker.service.sessions import (
     session_model,
 )
 
-__all__ = ["build_any_session", "build_upper_session"]
+__all__ = ["build_any_session", "build_upper_session", "check_session"]
 
 
 def build_upper_session(
@@ -100,3 +100,18 @@ def build_any_session(
     if req.tracker == "upper":
         return build_upper_session(req, fields_set, models)
     return build_session(req, fields_set, models, base_cfg)
+
+
+def check_session(
+    req: SessionCreate, fields_set: set[str], models: Mapping[str, Any], base_cfg: Any
+) -> None:
+    """Every check of :func:`build_any_session` (model, config overrides, sizes or body, torso
+    and initial pose, calibration, its camera names and stereo pairs), by building the session
+    and dropping it: building fits nothing, so this is cheap. The server runs it before sending
+    a body to a fit worker process, so that a bad body is answered at once rather than behind
+    the fits queued in that worker.
+
+    Raises:
+        ServiceError: as :func:`build_any_session` (404 for an unknown model, 422 otherwise).
+    """
+    build_any_session(req, fields_set, models, base_cfg).close()
