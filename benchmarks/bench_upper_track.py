@@ -1,6 +1,6 @@
 """Upper-body tracker: where a frame-set's time goes, and what the priors cost.
 
-On a rendered upper-body scene (default: frames 0-15 of ``sample_scenes/upper_reach``, rendered
+On a rendered upper-body scene (default: all 48 frames of ``sample_scenes/upper_reach``, rendered
 into ``results/scenes/upper_reach`` when missing), per frame-set: PNG decoding, stereo (rectify,
 match, fuse, filter), background removal, and the fit (warm-started; the first frame's search
 and the size calibration are timed apart). Then the whole pipeline on the clock, with the clouds
@@ -10,7 +10,7 @@ ratio measured in one run. Prints a table and writes JSON (``--out``).
 
 Usage::
 
-    python benchmarks/bench_upper_track.py [--scene DIR] [--frames 0:16] [--repeat 2]
+    python benchmarks/bench_upper_track.py [--scene DIR] [--frames 0:48] [--repeat 2]
         [--model MODEL.json] [--threads 1] [--out results/bench_upper_track.json]
 
 Without ``--model`` a quick right-shoulder model of the default synthetic subject is fitted
@@ -49,7 +49,7 @@ def _model(path: str | None):  # type: ignore[no-untyped-def]
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--scene", default=str(REPO / "results" / "scenes" / "upper_reach"))
-    ap.add_argument("--frames", default="0:16")
+    ap.add_argument("--frames", default="0:48")
     ap.add_argument("--repeat", type=int, default=2)
     ap.add_argument("--model", default=None)
     ap.add_argument("--threads", type=int, default=1)
@@ -119,6 +119,7 @@ def main() -> None:
                 "warm_fit_s_median": float(np.median(warm)) if warm else float("nan"),
                 "warm_fit_s_mean": float(np.mean(warm)) if warm else float("nan"),
                 "fit_fps": len(poses) / sum(p.fit_time_s for p in poses),
+                "warm_fit_fps": len(warm) / sum(warm) if warm else float("nan"),
                 "iterations_mean": float(np.mean([p.iterations for p in poses])),
             }
             if truth is not None:
@@ -168,7 +169,8 @@ def main() -> None:
     for name, r in runs.items():
         print(
             f"  fit, {name:<20} {r['warm_fit_s_mean']:8.3f}  (mean warm frame; search "
-            f"{r['search_s']:.1f} s; {r['fit_fps']:.2f} frames/s overall; "
+            f"{r['search_s']:.1f} s; {r['fit_fps']:.2f} frames/s overall, {r['warm_fit_fps']:.2f} "
+            f"warm; "
             f"{r['iterations_mean']:.1f} iterations; MPJPE {r.get('mpjpe_mm', float('nan')):.1f} mm)"
         )
     print(f"priors' cost: {100 * doc['prior_cost']:+.1f}% of the warm fit time")
