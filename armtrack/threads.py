@@ -11,8 +11,16 @@ from __future__ import annotations
 import contextlib
 import os
 import sys
+from collections.abc import Sequence
+from typing import Any
 
-__all__ = ["THREAD_ENV", "available_cpus", "default_threads", "set_threads"]
+__all__ = [
+    "THREAD_ENV",
+    "available_cpus",
+    "default_threads",
+    "preloaded_context",
+    "set_threads",
+]
 
 #: Environment variables read by OpenMP, MKL, OpenBLAS and numexpr when their pools start.
 THREAD_ENV = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMEXPR_NUM_THREADS")
@@ -61,3 +69,34 @@ def set_threads(n: int | None = None, *, opencv: bool = False) -> int:
 
         cv2.setNumThreads(n)
     return n
+
+
+def preloaded_context(threads: int, preload: Sequence[str]) -> tuple[Any, bool]:
+    """A multiprocessing context whose new processes start warm, and whether it forks.
+
+    Where the platform has it, the ``forkserver`` start method, the fork server importing
+    ``preload`` (module names) once with the :data:`THREAD_ENV` variables at ``threads``, so
+    that each worker forked from it skips those imports (torch, OpenCV and open3d take seconds)
+    and its BLAS pools start at that size; elsewhere ``spawn`` (each worker imports for itself).
+    The fork server is one per process: a server already running keeps its modules and
+    environment, so a worker should still call :func:`set_threads`. A forked worker's parent is
+    the fork server, which exits when this process does.
+    """
+    import multiprocessing
+    from multiprocessing import forkserver
+
+    if "forkserver" not in multiprocessing.get_all_start_methods():
+        return multiprocessing.get_context("spawn"), False
+    ctx = multiprocessing.get_context("forkserver")
+    ctx.set_forkserver_preload(list(preload))
+    saved = {k: os.environ.get(k) for k in THREAD_ENV}
+    os.environ.update({k: str(int(threads)) for k in THREAD_ENV})
+    try:
+        forkserver.ensure_running()
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+    return ctx, True

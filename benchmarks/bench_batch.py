@@ -7,7 +7,11 @@ tasks they share. Each configuration runs the whole experiment from an empty RUN
 backends, not the thread pools. Configurations are interleaved over ``--repeat`` rounds and the
 best round is kept. The Ray cluster is started before its timing (an existing engine, as a user
 would have it); ``ray.init`` is reported separately. The summaries of all configurations are
-compared byte for byte.
+compared byte for byte. The local pool forks its workers from a fork server that imports the
+heavy modules once (``armtrack.threads.preloaded_context``); it is stopped between runs, so each
+run pays its start as a batch process does. Worker start-up is timed apart: a fresh pool's first
+task (importing what a task imports) with spawned workers, with a fork server started for it,
+and with a fork server already running.
 
 Usage::
 
@@ -51,6 +55,45 @@ def experiment(path: Path, frames: int) -> Path:
     return path
 
 
+def _ready() -> int:
+    """A task that needs what a batch task needs (the runners and the tracker's stages)."""
+    import armtrack.tracker.experiments.runners
+    import armtrack.tracker.stages.upper_track  # noqa: F401
+
+    return os.getpid()
+
+
+def _stop_fork_server() -> None:
+    from multiprocessing import forkserver
+
+    forkserver._forkserver._stop()  # the next pool starts a fresh one, as a new batch process does
+
+
+def startup_seconds(workers: int) -> dict[str, float]:
+    """Seconds from a new pool of ``workers`` to all of its workers' first answers."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    from armtrack.threads import preloaded_context
+    from armtrack.tracker.experiments.backends import _PRELOAD, init_worker
+
+    out: dict[str, float] = {}
+    for name in ("spawn", "fork server, started with the pool", "fork server running"):
+        if name == "spawn":
+            ctx, forked = multiprocessing.get_context("spawn"), False
+        if name.startswith("fork server, started"):
+            _stop_fork_server()
+        t0 = time.perf_counter()
+        if name != "spawn":
+            ctx, forked = preloaded_context(1, _PRELOAD)
+        with ProcessPoolExecutor(workers, mp_context=ctx, initializer=init_worker,
+                                 initargs=(1, os.getpid(), forked)) as pool:  # fmt: skip
+            pids = {f.result() for f in [pool.submit(_ready) for _ in range(4 * workers)]}
+        out[name] = time.perf_counter() - t0
+        assert len(pids) >= 1
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--repeat", type=int, default=2)
@@ -85,6 +128,8 @@ def main() -> None:
 
                 ray.init(num_cpus=args.workers, include_dashboard=False, log_to_driver=False)
             runs = tmp / f"runs_{r}_{backend}_{workers}"
+            if backend == "local":
+                _stop_fork_server()
             t0 = time.perf_counter()
             res = run_batch(plan, runs, backend=backend, workers=workers)
             wall = time.perf_counter() - t0
@@ -118,6 +163,9 @@ def main() -> None:
             f"throughput {local / best[configs[2][0]]:.2f}"
         )
     print(f"summaries identical across configurations: {identical}")
+    startup = startup_seconds(args.workers)
+    for k, v in startup.items():
+        print(f"worker start-up, {args.workers} workers to first answers, {k}: {v:.2f} s")
     doc = {
         "benchmark": "bench_batch",
         "machine": platform.platform(),
@@ -127,6 +175,7 @@ def main() -> None:
         "repeat": args.repeat,
         "ray_init_s": ray_init_s,
         "summaries_identical": identical,
+        "worker_startup_s": startup,
         "rows": rows,
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)

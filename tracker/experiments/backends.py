@@ -51,42 +51,83 @@ class BatchError(ArmtrackError, RuntimeError):
     """A batch that cannot start (RUNS folder locked or unusable, Ray missing or unreachable)."""
 
 
-def _watch_parent(parent_pid: int) -> None:
+def _running(pid: int) -> bool:
+    """Whether process ``pid`` exists and is not a zombie."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    with contextlib.suppress(OSError, IndexError):  # Linux: a killed, unreaped process is 'Z'
+        with open(f"/proc/{pid}/stat", encoding="ascii", errors="replace") as fh:
+            return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
+    return True
+
+
+def _gone(parent_pid: int, forked: bool) -> bool:
+    return not _running(parent_pid) if forked else os.getppid() != parent_pid
+
+
+def _watch_parent(parent_pid: int, forked: bool) -> None:
     while True:
         time.sleep(PARENT_POLL_S)
-        if os.getppid() != parent_pid:  # re-parented: the batch process is gone
+        if _gone(parent_pid, forked):  # the batch process is gone
             os._exit(1)
 
 
-def die_with_parent(parent_pid: int) -> None:
-    """Make this process exit as soon as process ``parent_pid`` (its parent) dies.
+def die_with_parent(parent_pid: int, *, forked: bool = False) -> None:
+    """Make this process exit as soon as the batch process ``parent_pid`` dies.
 
-    Linux: the kernel sends SIGKILL at the parent's death (``PR_SET_PDEATHSIG``); everywhere, a
-    daemon thread polls ``os.getppid()`` as a fallback. Exits at once when the parent is already
-    gone.
+    Its parent (``forked=False``): on Linux the kernel sends SIGKILL at the parent's death
+    (``PR_SET_PDEATHSIG``); everywhere, a daemon thread polls ``os.getppid()`` as a fallback.
+    A worker forked by a fork server (``forked=True``) has the fork server for its parent, and
+    the fork server lives as long as any of its children do, so the thread polls the batch
+    process by pid instead. Exits at once when it is already gone.
     """
-    if sys.platform.startswith("linux"):
+    if sys.platform.startswith("linux") and not forked:
         with contextlib.suppress(OSError, AttributeError):
             libc = ctypes.CDLL(ctypes.util.find_library("c") or None, use_errno=True)
             libc.prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
-    if os.getppid() != parent_pid:  # died before the request above was in place
+    if _gone(parent_pid, forked):  # died before the request above was in place
         os._exit(1)
     threading.Thread(
-        target=_watch_parent, args=(parent_pid,), name="armtrack-parent-watch", daemon=True
+        target=_watch_parent,
+        args=(parent_pid, forked),
+        name="armtrack-parent-watch",
+        daemon=True,
     ).start()
 
 
-def init_worker(threads: int, parent_pid: int) -> None:
+def init_worker(threads: int, parent_pid: int, forked: bool = False) -> None:
     """Process-pool initializer: cap the threads before torch / OpenCV start their pools, tie the
-    worker's life to the batch process, and leave Ctrl-C to the batch process."""
+    worker's life to the batch process (``forked``: a worker of a fork server, whose torch and
+    OpenCV are imported already), and leave Ctrl-C to the batch process."""
     for k in THREAD_ENV:
         os.environ[k] = str(threads)
+    if forked:  # torch and OpenCV are imported already (preloaded): size their pools now
+        from armtrack.threads import set_threads
+
+        set_threads(threads, opencv=True)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    die_with_parent(parent_pid)
+    die_with_parent(parent_pid, forked=forked)
+
+
+#: What each batch worker imports anyway, imported once by the fork server instead.
+_PRELOAD = (
+    "torch",
+    "cv2",
+    "open3d",
+    "armtrack.tracker.experiments.runners",
+    "armtrack.tracker.stages.upper_track",
+    "armtrack.tracker.fitting.upper_track",
+)
 
 
 class LocalBackend:
-    """A pool of spawned worker processes (``concurrent.futures``)."""
+    """A pool of worker processes (``concurrent.futures``), forked from a fork server that has
+    imported the heavy modules once where the platform allows, spawned elsewhere
+    (:func:`armtrack.threads.preloaded_context`)."""
 
     name = "local"
     crash_kills_all = True  # a dead worker breaks the whole pool
@@ -97,14 +138,16 @@ class LocalBackend:
         self._dead: dict[int, int] = {}
 
     def _new_pool(self) -> Any:
-        import multiprocessing
         from concurrent.futures import ProcessPoolExecutor
 
+        from armtrack.threads import preloaded_context
+
+        ctx, forked = preloaded_context(self.threads, _PRELOAD)
         return ProcessPoolExecutor(
             max_workers=self.workers,
-            mp_context=multiprocessing.get_context("spawn"),
+            mp_context=ctx,
             initializer=init_worker,
-            initargs=(self.threads, os.getpid()),
+            initargs=(self.threads, os.getpid(), forked),
         )
 
     def submit(self, task: Task, runs: Path, attempt: int) -> Future:

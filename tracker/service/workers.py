@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import asyncio
 import logging
-import multiprocessing
 import os
 import pickle
 import queue
@@ -28,6 +27,7 @@ from concurrent.futures import Future
 from dataclasses import dataclass, field
 from typing import Any
 
+from armtrack.threads import preloaded_context
 from armtrack.tracker.service.parse import ServiceError
 
 __all__ = ["FitPool", "RemoteSession", "WorkerLost"]
@@ -307,14 +307,10 @@ class FitPool:
         self.setup = pickle.dumps((dict(models), base_cfg))
         self.threads, self.nice = int(threads), int(nice)
         self.on_lost_cb = on_lost
-        method = (
-            "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn"
+        # each worker forks from a process that imported these once (where the platform allows)
+        self.context, _ = preloaded_context(
+            self.threads, ["torch", "armtrack.tracker.service.upper_sessions"]
         )
-        self.context = multiprocessing.get_context(method)
-        if method == "forkserver":  # each worker forks from a process that imported these once
-            self.context.set_forkserver_preload(
-                ["torch", "armtrack.tracker.service.upper_sessions"]
-            )
         self.workers = [_Worker(self, i) for i in range(int(n))]
         self._mutex = threading.Lock()
         self._started = False
