@@ -32,3 +32,15 @@ def test_preloaded_context_forks_workers_with_the_cap_and_leaves_this_env_alone(
     assert env == dict.fromkeys(THREAD_ENV, "3")  # inherited from the fork server
     assert preloaded  # imported by the fork server before the fork
     forkserver._forkserver._stop()  # later pools start their own
+
+
+def test_cap_malloc_arenas_respects_the_users_setting(monkeypatch: pytest.MonkeyPatch) -> None:
+    import platform
+
+    from armtrack.threads import cap_malloc_arenas
+
+    monkeypatch.setenv("MALLOC_ARENA_MAX", "4")
+    assert cap_malloc_arenas(2) is True  # glibc read it at start-up: nothing to change
+    monkeypatch.delenv("MALLOC_ARENA_MAX")
+    glibc = sys.platform.startswith("linux") and platform.libc_ver()[0] == "glibc"
+    assert cap_malloc_arenas(2) is glibc  # mallopt accepted on glibc, unavailable elsewhere

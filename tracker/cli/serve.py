@@ -213,6 +213,9 @@ def serve(
         )
     import uvicorn
 
+    from armtrack.threads import cap_malloc_arenas
+
+    cap_malloc_arenas(2)  # the request threads' arenas would grow the server's memory for minutes
     if access_log:
         enable_access_log()
     names = ", ".join(specs) or "none (sessions track without limits)"
