@@ -113,8 +113,8 @@ def cap_malloc_arenas(n: int = 2) -> bool:
 
     glibc gives each thread that allocates its own arena, up to 8 per core; a server whose
     thread pool handles large arrays then grows its resident memory arena by arena, for minutes
-    (the service under load: +29 MiB in the two minutes after the first, +6 MiB with 2 arenas).
-    Call it before the threads start: arenas made earlier stay.
+    (measured in the README's service load test). Call it before the threads start: arenas made
+    earlier stay.
     """
     if os.environ.get("MALLOC_ARENA_MAX"):
         return True  # glibc read it at start-up

@@ -426,8 +426,9 @@ def fit_upper_body(
                 if not bool(pending.any()):
                     break
         params = UpperBodyParams(rv, tr, canonical_quaternion(q), el, pr)
-        terms = obj.evaluate(packed(), q)
-        pose = obj.posed(packed(), q)[1]  # the compiled kinematics where they apply
+        x_end = packed()
+        _, pose, shapes = obj.posed(x_end, q)  # the compiled kinematics where they apply
+        terms = obj.evaluate(x_end, q, obj.associate(x_end, q, pose, shapes))
     total = sum(terms.values())
     status = tuple(
         "diverged"

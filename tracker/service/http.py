@@ -41,9 +41,11 @@ class _BodyTooLarge(Exception):
     pass
 
 
-async def _reply_and_close(send: _ASGI, status: int, detail: str) -> None:
-    """Answer ``status`` with ``{"detail": ...}`` as JSON and close the connection (the body
-    was not, or not wholly, read)."""
+async def send_detail(
+    send: _ASGI, status: int, detail: str, headers: list[tuple[bytes, bytes]] | None = None
+) -> None:
+    """Answer ``status`` with ``{"detail": ...}`` as JSON, with extra ``headers``, from ASGI
+    middleware (before any app has answered)."""
     body = json.dumps({"detail": detail}).encode()
     await send(
         {
@@ -52,11 +54,16 @@ async def _reply_and_close(send: _ASGI, status: int, detail: str) -> None:
             "headers": [
                 (b"content-type", b"application/json"),
                 (b"content-length", str(len(body)).encode()),
-                (b"connection", b"close"),
+                *(headers or []),
             ],
         }
     )
     await send({"type": "http.response.body", "body": body})
+
+
+async def _reply_and_close(send: _ASGI, status: int, detail: str) -> None:
+    """:func:`send_detail` closing the connection (the body was not, or not wholly, read)."""
+    await send_detail(send, status, detail, [(b"connection", b"close")])
 
 
 async def _run_app(

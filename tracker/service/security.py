@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from armtrack.errors import InputError
+from armtrack.tracker.service.http import send_detail
 
 __all__ = [
     "ACCESS_LOGGER",
@@ -106,24 +107,6 @@ def _client_addr(scope: Mapping[str, Any]) -> str:
     return f"addr:{client[0]}" if client else "addr:unknown"
 
 
-async def _send_json(
-    send: _ASGI, status: int, detail: str, headers: list[tuple[bytes, bytes]]
-) -> None:
-    body = json.dumps({"detail": detail}).encode()
-    await send(
-        {
-            "type": "http.response.start",
-            "status": status,
-            "headers": [
-                (b"content-type", b"application/json"),
-                (b"content-length", str(len(body)).encode()),
-                *headers,
-            ],
-        }
-    )
-    await send({"type": "http.response.body", "body": body})
-
-
 class BearerAuth:
     """ASGI middleware: 401 with ``WWW-Authenticate: Bearer`` unless the request carries one of
     ``tokens`` (``{token: client name}``; ``None`` or empty: no authentication); sets the
@@ -166,7 +149,7 @@ class BearerAuth:
                         "authentication required: send the header 'Authorization: Bearer "
                         "<token>' (the server's token: ARMTRACK_TOKEN or --token-file)"
                     )
-                await _send_json(send, 401, detail, [(b"www-authenticate", challenge)])
+                await send_detail(send, 401, detail, [(b"www-authenticate", challenge)])
                 return
             if name:
                 state["client"] = f"token:{name}"

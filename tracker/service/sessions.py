@@ -266,18 +266,24 @@ class Session:
         return pts
 
     def info(self) -> dict[str, Any]:
-        """``GET /v1/sessions/{id}``: frames so far, the last pose, cameras, model, prior."""
-        return {
-            "id": self.id,
-            "frames": self.frames,
-            "last_frame": self.last_frame,
-            "last_pose": self.last_pose,
-            "cameras": list(self.cameras),
-            "limits": self.limits_name,
-            "prior": self.prior,
-            "tracker": self.kind,
-            "busy": self.busy,
-        }
+        """``GET /v1/sessions/{id}``: :func:`session_info`."""
+        return session_info(self)
+
+
+def session_info(session: Any) -> dict[str, Any]:
+    """``GET /v1/sessions/{id}``'s answer for a session here or in a worker process: frames so
+    far, the last pose, cameras, model, prior, tracker kind, whether a fit is running."""
+    return {
+        "id": session.id,
+        "frames": session.frames,
+        "last_frame": session.last_frame,
+        "last_pose": session.last_pose,
+        "cameras": list(session.cameras),
+        "limits": session.limits_name,
+        "prior": session.prior,
+        "tracker": session.kind,
+        "busy": session.busy,
+    }
 
 
 def _snapshot(tracker: Any) -> dict[str, Any]:

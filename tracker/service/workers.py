@@ -456,14 +456,6 @@ class RemoteSession:
 
     def info(self) -> dict[str, Any]:
         """``GET /v1/sessions/{id}``: as ``Session.info``."""
-        return {
-            "id": self.id,
-            "frames": self.frames,
-            "last_frame": self.last_frame,
-            "last_pose": self.last_pose,
-            "cameras": list(self.cameras),
-            "limits": self.limits_name,
-            "prior": self.prior,
-            "tracker": self.kind,
-            "busy": self.busy,
-        }
+        from armtrack.tracker.service.sessions import session_info
+
+        return session_info(self)
