@@ -204,6 +204,42 @@ def test_check_accepts_raw_float32_and_rounded_json(client: httpx.Client, model)
     assert agree > 0.999
 
 
+def test_small_checks_run_on_the_event_loop_and_large_ones_in_a_thread(
+    client: httpx.Client, model, monkeypatch: pytest.MonkeyPatch
+) -> None:  # type: ignore[no-untyped-def]
+    """Checks of at most ``inline_check_max`` (16384) orientations without distances are
+    answered on the event loop; bigger ones, and distances, in a thread. Same answers."""
+    import armtrack.tracker.service.app as app_module
+
+    threaded: list[str] = []
+    real = app_module.run_in_threadpool
+
+    async def counting(fn, *args, **kwargs):  # type: ignore[no-untyped-def]
+        threaded.append(getattr(fn, "__name__", "?"))
+        return await real(fn, *args, **kwargs)
+
+    monkeypatch.setattr(app_module, "run_in_threadpool", counting)
+    raw = {"content-type": "application/octet-stream"}
+    for n, flags, in_thread in (
+        (16384, "", False),
+        (16384, "?field=true", False),
+        (16385, "", True),
+        (100, "?distance=true", True),
+    ):
+        q = _quats(n, seed=n).astype("<f4")
+        threaded.clear()
+        r = client.post(
+            "/v1/limits/check" + flags, content=q.tobytes(), headers={**raw, "x-shape": f"{n},4"}
+        )
+        assert r.status_code == 200, r.text
+        assert threaded == (["compute"] if in_thread else []), (n, flags, threaded)
+        q64 = q.astype(np.float64)
+        q64 /= np.linalg.norm(q64, axis=1, keepdims=True)
+        assert np.array_equal(r.json()["inside"], model.contains(torch.from_numpy(q64)).numpy())
+    with pytest.raises(ValueError, match="inline_check_max"):
+        app_module.create_app({"quick": model}, inline_check_max=-1, fit_processes=0)
+
+
 def test_check_with_matrices_and_a_named_model(client: httpx.Client, model) -> None:  # type: ignore[no-untyped-def]
     q = _quats(500, seed=2)
     R = quaternion_to_matrix(torch.from_numpy(q)).numpy()

@@ -157,6 +157,16 @@ def serve(
             max=19,
         ),
     ] = None,
+    inline_check_max: Annotated[
+        int | None,
+        typer.Option(
+            "--inline-check-max",
+            help="Limit checks of at most this many orientations (without distances) are "
+            "answered on the event loop rather than in a thread, which keeps their latency "
+            "under concurrent load (0: always in a thread); default: create_app's (16384).",
+            min=0,
+        ),
+    ] = None,
     body_timeout_s: Annotated[
         float,
         typer.Option(
@@ -210,6 +220,7 @@ def serve(
             fit_timeout_s=fit_timeout_s,
             body_timeout_s=body_timeout_s,
             **({} if fit_nice is None else {"fit_nice": fit_nice}),
+            **({} if inline_check_max is None else {"inline_check_max": inline_check_max}),
         )
     import uvicorn
 

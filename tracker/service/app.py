@@ -110,6 +110,7 @@ def create_app(
     body_timeout_s: float | None = 60.0,
     fit_processes: int | None = None,
     fit_nice: int = 10,
+    inline_check_max: int = 16384,
 ) -> FastAPI:
     """Build the tracking service's FastAPI app.
 
@@ -143,6 +144,11 @@ def create_app(
         threads: set torch's intra-op threads and OpenCV's threads to this (process-wide);
             ``None`` leaves them as they are. ``armtrack serve`` passes 1 by default: parallel
             sessions then use one core each instead of fighting over all of them.
+        inline_check_max: ``/v1/limits/check`` requests of at most this many orientations
+            without ``distance`` are answered on the event loop (a few milliseconds) instead of
+            in a worker thread: many small torch calls, each handing the GIL back and forth
+            with the loop, made the threaded check's tail grow under concurrent load
+            (docs/service.md). 0: always in a thread.
         warm_lookup: build each model's ``contains`` lookup grid now (a second or two per
             model), so that limit checks of any batch size use it.
         tokens: bearer tokens accepted, ``{token: client name}`` (name ``""``: clients are
@@ -195,6 +201,8 @@ def create_app(
     processes = workers if fit_processes is None else int(fit_processes)
     if processes < 0:
         raise ValueError(f"fit_processes: expected 0 or more, got {fit_processes}")
+    if inline_check_max < 0:
+        raise ValueError(f"inline_check_max: expected 0 or more, got {inline_check_max}")
     pool = (  # built before the lookup grids: the workers get the models as loaded
         FitPool(
             processes,
@@ -398,6 +406,8 @@ def create_app(
                 out["field"] = m.field(t).numpy()
             return out
 
+        if not want_d and len(q) <= inline_check_max:
+            return json_response(compute())
         return json_response(await run_in_threadpool(compute))
 
     @app.post(
