@@ -4,8 +4,10 @@
 Starts ``armtrack serve`` (``--server subprocess``, the default) or a uvicorn server in a
 thread of this process (``--server thread``) on a free loopback port with one bearer token per
 client, one torch thread and a 1 MiB limit on the limit queries, then runs ``--clients`` (32)
-client threads (httpx, ``TCP_NODELAY``) for ``--seconds`` (180). Client ``i`` plays role
-``ROLES[i % 8]``:
+client threads (httpx, ``TCP_NODELAY``) for ``--seconds`` (180), spread over
+``--client-processes`` (4) spawned processes that start together: in one process the clients'
+own interpreter lock adds to the latencies they measure (10–18 ms at the check's p99 here).
+Client ``i`` plays role ``ROLES[i % 8]``:
 
 * **check**: ``POST /v1/limits/check`` with ``--n`` (10,000) random quaternions as raw float32
   (``application/octet-stream`` + ``X-Shape``); every answer is compared with
@@ -196,6 +198,33 @@ class Recorder:
             self.status[kind][str(status)] += 1
             if not ok and len(self.unexpected) < 50:
                 self.unexpected.append(f"{kind}: got {status}")
+
+    def export(self) -> dict[str, Any]:
+        """The tallies as plain data (sent back by a client process)."""
+        with self.lock:
+            return {
+                "seconds": dict(self.seconds),
+                "status": {k: dict(v) for k, v in self.status.items()},
+                "unexpected": list(self.unexpected),
+                "check_mismatches": self.check_mismatches,
+                "pose_diff": self.pose_diff,
+                "frames_compared": self.frames_compared,
+                "sessions_compared": self.sessions_compared,
+            }
+
+    def merge(self, d: dict[str, Any]) -> None:
+        """Add another recorder's :meth:`export`."""
+        with self.lock:
+            for kind, secs in d["seconds"].items():
+                self.seconds[kind].extend(secs)
+            for kind, st in d["status"].items():
+                for code, n in st.items():
+                    self.status[kind][code] += n
+            self.unexpected.extend(d["unexpected"][: max(0, 50 - len(self.unexpected))])
+            self.check_mismatches += d["check_mismatches"]
+            self.pose_diff = max(self.pose_diff, d["pose_diff"])
+            self.frames_compared += d["frames_compared"]
+            self.sessions_compared += d["sessions_compared"]
 
     def summary(self) -> dict[str, Any]:
         out = {}
@@ -489,6 +518,73 @@ class Load:
 
 
 # ------------------------------------------------------------------------------------- server
+def client_process(
+    url: str,
+    tokens: list[str],
+    fx: Fixture,
+    args: argparse.Namespace,
+    indices: list[int],
+    ready: Any,
+    go: Any,
+    deadline: Any,
+    out: Any,
+) -> None:
+    """One client process: threads for the clients ``indices``, started together with the
+    other processes' (``go``) and stopped at the shared ``deadline`` (monotonic seconds); its
+    recorder's tallies go to ``out``."""
+    load = Load(url, tokens, fx, args)
+    ready.put(os.getpid())
+    go.wait()
+    load.deadline = deadline.value
+    threads = [threading.Thread(target=load.run_client, args=(i,)) for i in indices]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    out.put(load.rec.export())
+
+
+@contextmanager
+def client_processes(
+    url: str, tokens: list[str], fx: Fixture, args: argparse.Namespace
+) -> Iterator[Callable[[float], list[dict[str, Any]]]]:
+    """``--client-processes`` processes (spawned) holding the clients ``i`` with ``i % P == p``,
+    imported and connected before the clock starts. Yields ``start(seconds)``, which starts them
+    and returns their tallies once they are done."""
+    import multiprocessing as mp
+
+    ctx = mp.get_context("spawn")
+    P = args.client_processes
+    ready, out, go, deadline = ctx.Queue(), ctx.Queue(), ctx.Event(), ctx.Value("d", 0.0)
+    procs = [
+        ctx.Process(
+            target=client_process,
+            args=(url, tokens, fx, args, list(range(p, args.clients, P)), ready, go, deadline, out),
+            daemon=True,
+        )
+        for p in range(P)
+    ]
+    for pr in procs:
+        pr.start()
+    try:
+        for _ in procs:
+            ready.get(timeout=120)
+
+        def start(seconds: float) -> list[dict[str, Any]]:
+            deadline.value = time.monotonic() + seconds
+            go.set()
+            got = [out.get(timeout=seconds + 600) for _ in procs]
+            for pr in procs:
+                pr.join(timeout=30)
+            return got
+
+        yield start
+    finally:
+        for pr in procs:
+            if pr.is_alive():
+                pr.terminate()
+
+
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -628,13 +724,23 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                     workers_rss.append((rss[-1][0], round(workers_rss_mb(pid), 1)))
                 done.wait(args.rss_every)
 
-        threads = [threading.Thread(target=load.run_client, args=(i,)) for i in range(args.clients)]
         sampler = threading.Thread(target=sample, daemon=True)
-        sampler.start()
-        for t in threads:
-            t.start()
-        for t in threads:
-            t.join()
+        if args.client_processes > 1:
+            with client_processes(url, tokens, fx, args) as start:
+                t0 = time.monotonic()
+                sampler.start()
+                for d in start(args.seconds):
+                    load.rec.merge(d)
+        else:
+            threads = [
+                threading.Thread(target=load.run_client, args=(i,)) for i in range(args.clients)
+            ]
+            load.deadline = t0 + args.seconds
+            sampler.start()
+            for t in threads:
+                t.start()
+            for t in threads:
+                t.join()
         elapsed = time.monotonic() - t0
         rss.append((round(elapsed, 1), round(rss_mb(pid), 1)))
         if args.server == "subprocess":
@@ -698,7 +804,8 @@ def print_table(doc: dict[str, Any]) -> None:
     a = doc["args"]
     print(
         f"service load: {a['clients']} clients {doc['roles']}, {doc['elapsed_s']} s, think "
-        f"{a['think_s']} s, server {doc['server']['mode']} ({doc['machine']['affinity']} CPUs)"
+        f"{a['think_s']} s, server {doc['server']['mode']} ({doc['machine']['affinity']} CPUs), "
+        f"clients in {a.get('client_processes', '1')} processes"
     )
     print(
         f"| {'request kind':<38} | {'count':>6} | {'p50 ms':>7} | {'p95 ms':>7} | {'p99 ms':>7} | statuses"
@@ -739,6 +846,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(description=(__doc__ or "").split("\n")[0])
     ap.add_argument("--seconds", type=float, default=180.0, help="duration of the load")
     ap.add_argument("--clients", type=int, default=32, help="concurrent client threads")
+    ap.add_argument(
+        "--client-processes",
+        type=int,
+        default=4,
+        help="processes the client threads are spread over (1: all in this process)",
+    )
     ap.add_argument("--think-s", type=float, default=0.1, help="mean pause between requests")
     ap.add_argument("--n", type=int, default=10_000, help="quaternions per check")
     ap.add_argument("--frames", type=int, default=6, help="frames per tracking session")
@@ -763,6 +876,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         ap.error(f"--roles: expected a comma-separated subset of {sorted(set(ROLES))}")
     if args.clients < 1 or args.seconds <= 0 or args.frames < 1 or args.n < 1:
         ap.error("--clients, --seconds, --frames and --n must be positive")
+    if not 1 <= args.client_processes <= args.clients:
+        ap.error("--client-processes: expected 1 to --clients")
     return args
 
 

@@ -615,8 +615,9 @@ def test_cli_serve_with_a_token_logs_json_lines(model_path: Path) -> None:
 
 # -------------------------------------------------------------------------------- load test
 def test_the_load_test_machinery(model_path: Path, tmp_path: Path) -> None:
-    """benchmarks/bench_service_load.py for 3 s with one client of each role, against a server
-    in this process: every answer as expected, the JSON complete."""
+    """benchmarks/bench_service_load.py for 3 s with one client of each role in two client
+    processes, against a server in this process: every answer as expected (the processes'
+    tallies merged), the JSON complete."""
     import importlib.util
     import sys
 
@@ -635,7 +636,7 @@ def test_the_load_test_machinery(model_path: Path, tmp_path: Path) -> None:
         args = bench.parse_args(
             ["--seconds", "3", "--clients", "4", "--frames", "2", "--think-s", "0.05",
              "--rss-every", "1", "--server", "thread", "--model", str(model_path),
-             "--out", str(out)]
+             "--client-processes", "2", "--out", str(out)]
         )  # fmt: skip
         bench.load_test(args)
     finally:
