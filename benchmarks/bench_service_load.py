@@ -28,9 +28,10 @@ Each client waits ``--think-s`` (0.1 s, ±50 % seeded jitter) between requests. 
 that of its fit worker processes together (``--server subprocess``). ``--roles check`` (a
 comma-separated subset) leaves the other roles' clients idle: the check latency without the
 rest of the load.
-Prints a table (requests, statuses and p50/p95/p99 latency per kind; 5xx; RSS over time; pose
-differences) and writes ``results/bench_service_load.json``; the server's stderr (its JSON access
-log) goes to ``results/bench_service_load.server.log``. Targets (reported, not asserted): no 5xx,
+Prints a table (requests, statuses and p50/p95/p99 latency per kind, and the checks' latency as
+the server's access log times it; 5xx; RSS over time; pose differences) and writes
+``results/bench_service_load.json``; the server's stderr (its JSON access log) goes to
+``results/bench_service_load.server.log``. Targets (reported, not asserted): no 5xx,
 p99 of ``limits/check`` ≤ 50 ms, RSS flat after the first minute, identical poses.
 
 Usage::
@@ -696,6 +697,35 @@ def serve(
                     proc.wait(5)
 
 
+def server_side_check_latency(log_path: Path, clients: int) -> dict[str, Any] | None:
+    """p50/p95/p99 (ms) of the check clients' 200 answers to ``/v1/limits/check`` as the
+    server's JSON access log timed them (headers in → answer written; ``--server subprocess``):
+    the server's share of the latency the clients measure, without the clients' own wait for a
+    core. ``None`` without such lines."""
+    names = {f"token:client-{i:02d}" for i in range(clients) if ROLES[i % len(ROLES)] == "check"}
+    ms = []
+    for line in log_path.read_text(encoding="utf-8", errors="replace").splitlines():
+        if not line.startswith("{"):
+            continue
+        try:
+            rec = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        if (
+            rec.get("path") == "/v1/limits/check"
+            and rec.get("status") == 200
+            and rec.get("client") in names
+        ):
+            ms.append(float(rec["duration_ms"]))
+    if not ms:
+        return None
+    a = np.asarray(ms)
+    return {
+        "count": int(a.size),
+        **{f"p{p}_ms": round(float(np.percentile(a, p)), 2) for p in (50, 95, 99)},
+    }
+
+
 # --------------------------------------------------------------------------------------- main
 def run(args: argparse.Namespace) -> dict[str, Any]:
     """Build the fixture, start the server, run the clients, sample RSS; the JSON document."""
@@ -773,6 +803,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         },
         "requests": sum(k["count"] for k in kinds.values()),
         "kinds": kinds,
+        "check_server_side": (
+            server_side_check_latency(log_path, args.clients) if args.server == "subprocess" else None
+        ),
         "responses_5xx": n5xx,
         "unexpected": rec.unexpected,
         "check_mismatches": rec.check_mismatches,
@@ -816,6 +849,13 @@ def print_table(doc: dict[str, Any]) -> None:
         print(
             f"| {kind:<38} | {k['count']:>6} | {k['p50_ms']:>7.1f} | {k['p95_ms']:>7.1f} "
             f"| {k['p99_ms']:>7.1f} | {st}"
+        )
+    srv = doc.get("check_server_side")
+    if srv:
+        print(
+            f"limits/check as the server's access log times it (headers in → answer written): "
+            f"p50 {srv['p50_ms']:.1f}, p95 {srv['p95_ms']:.1f}, p99 {srv['p99_ms']:.1f} ms "
+            f"({srv['count']} answers)"
         )
     r, p = doc["rss"], doc["poses"]
     print(

@@ -639,6 +639,25 @@ def test_the_load_test_machinery(model_path: Path, tmp_path: Path) -> None:
              "--client-processes", "2", "--out", str(out)]
         )  # fmt: skip
         bench.load_test(args)
+        log = tmp_path / "server.log"
+        line = '{{"path": "{}", "status": {}, "duration_ms": {}, "client": "token:client-{:02d}"}}'
+        log.write_text(
+            "armtrack serve: models load\n"
+            + "\n".join(
+                line.format(*r)
+                for r in [
+                    ("/v1/limits/check", 200, 3.0, 0),  # check clients: 0, 4, 5, 7 (mod 8)
+                    ("/v1/limits/check", 200, 5.0, 4),
+                    ("/v1/limits/check", 200, 900.0, 3),  # a slow client: not counted
+                    ("/v1/limits/check", 422, 800.0, 0),  # an error: not counted
+                    ("/v1/sessions", 201, 700.0, 1),
+                ]
+            ),
+            encoding="utf-8",
+        )
+        srv = bench.server_side_check_latency(log, 8)
+        assert srv is not None and srv["count"] == 2 and srv["p50_ms"] == 4.0
+        assert srv["p99_ms"] == pytest.approx(4.98)
     finally:
         sys.path[:] = saved_path
         sys.modules.pop("bench_service_load", None)
