@@ -198,6 +198,8 @@ def test_bad_session_bodies_are_answered_while_the_worker_fits(model) -> None:  
         pid = pool.pids()[0]
         own = os.getpriority(os.PRIO_PROCESS, 0)
         assert os.getpriority(os.PRIO_PROCESS, pid) == min(19, own + 3)  # create_app(fit_nice=3)
+        if hasattr(os, "SCHED_IDLE"):  # create_app(fit_idle=True), the default
+            assert os.sched_getscheduler(pid) == os.SCHED_IDLE
         sid = c.post("/v1/sessions", json=SESSION).json()["id"]
         exchange = worker._exchange
 
@@ -239,6 +241,29 @@ def test_bad_session_bodies_are_answered_while_the_worker_fits(model) -> None:  
         assert c.get("/healthz").json()["sessions"] == 1
 
 
+def test_lower_priority_without_the_idle_class_only_renices() -> None:
+    """``idle=False``: the normal class at the given niceness (in a child, which it changes)."""
+    import multiprocessing as mp
+
+    from armtrack.tracker.service.workers import lower_priority
+
+    def child(q, idle):  # type: ignore[no-untyped-def]
+        lower_priority(2, idle)
+        q.put((os.sched_getscheduler(0), os.getpriority(os.PRIO_PROCESS, 0)))
+
+    if not hasattr(os, "SCHED_IDLE"):
+        pytest.skip("no idle scheduling class on this platform")
+    ctx = mp.get_context("fork")
+    own = os.getpriority(os.PRIO_PROCESS, 0)
+    for idle, policy in ((False, os.SCHED_OTHER), (True, os.SCHED_IDLE)):
+        q = ctx.Queue()
+        p = ctx.Process(target=child, args=(q, idle))
+        p.start()
+        got = q.get(timeout=30)
+        p.join(30)
+        assert got == (policy, min(19, own + 2)), (idle, got)
+
+
 def test_cli_serve_fit_nice_reaches_create_app(monkeypatch: pytest.MonkeyPatch) -> None:
     import inspect
     import re
@@ -256,7 +281,9 @@ def test_cli_serve_fit_nice_reaches_create_app(monkeypatch: pytest.MonkeyPatch) 
     base = ["serve", "--port", "0", "--no-access-log"]
     r = CliRunner().invoke(app, [*base, "--fit-nice", "5"])
     assert r.exit_code == 0, r.output
-    assert calls[-1]["fit_nice"] == 5
+    assert calls[-1]["fit_nice"] == 5 and calls[-1]["fit_idle"] is True
+    r = CliRunner().invoke(app, [*base, "--no-fit-idle"])
+    assert r.exit_code == 0 and calls[-1]["fit_idle"] is False, r.output
     r = CliRunner().invoke(app, base)
     assert r.exit_code == 0, r.output
     assert "fit_nice" not in calls[-1]  # create_app's default

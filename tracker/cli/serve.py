@@ -157,6 +157,14 @@ def serve(
             max=19,
         ),
     ] = None,
+    fit_idle: Annotated[
+        bool,
+        typer.Option(
+            "--fit-idle/--no-fit-idle",
+            help="Run the fit worker processes in Linux's idle scheduling class (SCHED_IDLE): "
+            "fits take only the CPU time that request handlers leave.",
+        ),
+    ] = True,
     inline_check_max: Annotated[
         int | None,
         typer.Option(
@@ -220,6 +228,7 @@ def serve(
             fit_timeout_s=fit_timeout_s,
             body_timeout_s=body_timeout_s,
             **({} if fit_nice is None else {"fit_nice": fit_nice}),
+            fit_idle=fit_idle,
             **({} if inline_check_max is None else {"inline_check_max": inline_check_max}),
         )
     import uvicorn

@@ -110,6 +110,7 @@ def create_app(
     body_timeout_s: float | None = 60.0,
     fit_processes: int | None = None,
     fit_nice: int = 10,
+    fit_idle: bool = True,
     inline_check_max: int = 16384,
 ) -> FastAPI:
     """Build the tracking service's FastAPI app.
@@ -141,6 +142,10 @@ def create_app(
             for the GIL).
         fit_nice: how much lower the worker processes' CPU priority is (``os.nice``), so
             that request handlers win the cores over fits.
+        fit_idle: also run the worker processes in Linux's idle scheduling class
+            (``SCHED_IDLE``; ignored where there is none): fits then use only the CPU time
+            the request handlers leave, which kept the limit checks' latency lower under load
+            than niceness alone (docs/service.md).
         threads: set torch's intra-op threads and OpenCV's threads to this (process-wide);
             ``None`` leaves them as they are. ``armtrack serve`` passes 1 by default: parallel
             sessions then use one core each instead of fighting over all of them.
@@ -210,6 +215,7 @@ def create_app(
             base_cfg,
             threads=1 if threads is None else int(threads),
             nice=fit_nice,
+            idle=fit_idle,
             on_lost=lambda ids, why: store.expire(ids, why),
         )
         if processes

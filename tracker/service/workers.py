@@ -4,8 +4,9 @@ A fit is CPU-bound torch work of tens to hundreds of milliseconds; run in the se
 process it competes with the request handlers for the GIL and the cores, and a limit check's
 latency becomes that of the fits around it. :class:`FitPool` starts ``n`` worker processes
 (forked from a server that has imported torch and the tracker once), each with one torch
-thread and a lower CPU priority (``os.nice``), so that the latency-critical handlers win the
-cores. Each session is built in, and pinned to, one worker, where its tracker state lives; the
+thread and a lower CPU priority, so that the latency-critical handlers win the cores: on Linux
+the idle scheduling class (``SCHED_IDLE``: a worker runs only when no normal process wants the
+core), elsewhere or with ``idle=False`` ``os.nice``. Each session is built in, and pinned to, one worker, where its tracker state lives; the
 server keeps a :class:`RemoteSession` with what the routes need (frame numbers, last pose).
 
 Each worker takes one request at a time, in order (a FIFO per worker, sent by one thread of the
@@ -78,10 +79,18 @@ def _error(err: BaseException) -> tuple[str, tuple[int, str, dict[str, str]]]:
     return ("error", (500, f"internal error in the fit worker: {type(err).__name__}: {err}", {}))
 
 
-def _worker_main(conn: Any, setup: bytes, threads: int, nice: int) -> None:
-    """A worker process: build sessions, fit their frames, drop them, until ``stop`` or EOF."""
+def lower_priority(nice: int, idle: bool) -> None:
+    """Lower this process's CPU priority: ``os.nice(nice)``, then, with ``idle`` where the
+    platform has it (Linux), the idle scheduling class ``SCHED_IDLE``."""
     if nice:
         os.nice(nice)
+    if idle and hasattr(os, "SCHED_IDLE"):
+        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+
+
+def _worker_main(conn: Any, setup: bytes, threads: int, nice: int, idle: bool) -> None:
+    """A worker process: build sessions, fit their frames, drop them, until ``stop`` or EOF."""
+    lower_priority(nice, idle)
     from armtrack.threads import set_threads
     from armtrack.tracker.service.schemas import SessionCreate
     from armtrack.tracker.service.upper_sessions import build_any_session
@@ -156,7 +165,7 @@ class _Worker:
         parent, child = ctx.Pipe()
         proc = ctx.Process(
             target=_worker_main,
-            args=(child, self.pool.setup, self.pool.threads, self.pool.nice),
+            args=(child, self.pool.setup, self.pool.threads, self.pool.nice, self.pool.idle),
             name=f"armtrack-fit-{self.index}",
             daemon=True,
         )
@@ -288,6 +297,9 @@ class FitPool:
         base_cfg: the server's base TrackConfig.
         threads: torch / OpenCV threads per worker.
         nice: CPU priority decrement of the workers (``os.nice``; 0: the server's).
+        idle: also put the workers in the idle scheduling class where there is one (Linux
+            ``SCHED_IDLE``): they then take only the CPU time that the server and other normal
+            processes leave, a stronger yield than any niceness.
         on_lost: called with the ids of a dead worker's sessions and the reason (from a
             server thread), so the store can answer 410 for them.
     """
@@ -300,12 +312,13 @@ class FitPool:
         *,
         threads: int = 1,
         nice: int = 10,
+        idle: bool = True,
         on_lost: Callable[[set[str], str], None] | None = None,
     ) -> None:
         if n < 1:
             raise ValueError(f"fit processes: expected at least 1, got {n}")
         self.setup = pickle.dumps((dict(models), base_cfg))
-        self.threads, self.nice = int(threads), int(nice)
+        self.threads, self.nice, self.idle = int(threads), int(nice), bool(idle)
         self.on_lost_cb = on_lost
         # each worker forks from a process that imported these once (where the platform allows)
         self.context, _ = preloaded_context(
