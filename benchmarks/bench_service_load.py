@@ -804,7 +804,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "requests": sum(k["count"] for k in kinds.values()),
         "kinds": kinds,
         "check_server_side": (
-            server_side_check_latency(log_path, args.clients) if args.server == "subprocess" else None
+            server_side_check_latency(log_path, args.clients)
+            if args.server == "subprocess"
+            else None
         ),
         "responses_5xx": n5xx,
         "unexpected": rec.unexpected,
