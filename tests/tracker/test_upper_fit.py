@@ -171,7 +171,7 @@ def test_gradient_matches_finite_differences(model: JointLimitModel, method: str
     obj = _Objective(pts, as_size_tensor(SIZES), model, cfg, None)
     ref = start.shoulder_q
     x = pack_params(start, ref)
-    g, _, assoc, cur = obj.normal_equations(x, ref, method)
+    g, _, assoc, cur, _ = obj.normal_equations(x, ref, method)
     assert torch.allclose(cur, sum(obj.evaluate(x, ref, assoc).values()))
     terms = obj.evaluate(x, ref, assoc)
     assert all(float(terms[k][0]) > 0 for k in TERM_NAMES)
@@ -286,3 +286,61 @@ def test_baseline_prior_and_ranges_only(model: JointLimitModel) -> None:
         fit_upper_body(pts, start, SIZES, None, one)
     with pytest.raises(TypeError, match="ShoulderPrior"):
         fit_upper_body(pts, start, SIZES, object(), one)  # type: ignore[arg-type]
+
+
+class _Uncertified:
+    """The model behind the ShoulderPrior protocol only: it certifies no inside ball, so the
+    fit evaluates its field at every trial step. Counts those evaluations."""
+
+    def __init__(self, model: JointLimitModel) -> None:
+        self.model, self.calls = model, 0
+
+    def penalty_residual(self, q: torch.Tensor, *, check: bool = True) -> torch.Tensor:
+        self.calls += 1
+        return self.model.penalty_residual(q, check=check)
+
+    def contains(self, q: torch.Tensor) -> torch.Tensor:
+        return self.model.contains(q)
+
+    def project(self, q: torch.Tensor) -> torch.Tensor:
+        return self.model.project(q)
+
+
+def test_certified_trial_steps_skip_the_field_and_change_nothing(
+    model: JointLimitModel, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Trial steps that keep both shoulders inside the balls the field certified at the
+    linearisation are not evaluated against it (their residual is exactly 0): the fit is the
+    same, bit for bit, as with a prior that certifies nothing, with fewer field evaluations."""
+    p = true_params()
+    pts = cloud(p, n=600)
+    each = [perturbed(p, seed=s, deg=8.0) for s in (1, 2, 3)]
+    starts = UpperBodyParams(
+        *(
+            torch.stack([getattr(e, f) for e in each])
+            for f in (
+                "thorax_rotvec",
+                "thorax_translation_mm",
+                "shoulder_q",
+                "elbow_rad",
+                "pronation_rad",
+            )
+        )
+    )
+    assert bool(model.contains(starts.shoulder_q).all())  # the certificate has balls to give
+    cfg = UpperFitConfig(max_iter=8)
+    plain = _Uncertified(model)
+    want = fit_upper_body(pts, starts, SIZES, plain, cfg)
+    calls = {"n": 0}
+    real = JointLimitModel.penalty_residual
+
+    def counting(self, q, **kw):  # type: ignore[no-untyped-def]
+        calls["n"] += 1
+        return real(self, q, **kw)
+
+    monkeypatch.setattr(JointLimitModel, "penalty_residual", counting)
+    got = fit_upper_body(pts, starts, SIZES, model, cfg)
+    assert 0 < calls["n"] < plain.calls, (calls["n"], plain.calls)
+    for name in ("thorax_rotvec", "thorax_translation_mm", "shoulder_q", "elbow_rad"):
+        assert torch.equal(getattr(got.params, name), getattr(want.params, name)), name
+    assert torch.equal(got.objective, want.objective) and torch.equal(got.iterations, want.iterations)

@@ -392,7 +392,7 @@ def fit_upper_body(
             # trial steps are judged with this iteration's model → data pairs and visible
             # samples held (c_ref too): re-pairing at each trial makes the objective jump
             # (samples crossing the visibility threshold) by more than a small step gains
-            g, H, assoc, c_ref = obj.normal_equations(xi, qi, method)
+            g, H, assoc, c_ref, inside_rad = obj.normal_equations(xi, qi, method)
             finite[idx] = torch.isfinite(c_ref)
             if keep is not None:  # fixed parameters: zero gradient, identity rows and columns
                 g = g * keep
@@ -406,7 +406,11 @@ def fit_upper_body(
                 step = -torch.linalg.solve(A, g[..., None])[..., 0]
                 step = torch.where(torch.isfinite(step), step, torch.zeros_like(step))
                 x_try = xi + step
-                c_try = sum(obj.terms(obj.residuals(x_try, qi, assoc), assoc).values())
+                # a step that keeps both shoulders in their certified balls: the shoulder
+                # residuals are exactly 0 there, unevaluated
+                sure = obj.certified_inside(step, inside_rad)
+                res_try = obj.residuals(x_try, qi, assoc, shoulder=not sure)
+                c_try = sum(obj.terms(res_try, assoc).values())
                 ok = pending & torch.isfinite(c_try) & (c_try < c_ref)
                 small = (step.abs() < tol).all(-1)
                 acc = idx[ok]

@@ -17,6 +17,7 @@ from pydantic.dataclasses import dataclass as pydantic_dataclass
 from scipy.spatial import cKDTree
 
 from armtrack.config import STRICT
+from armtrack.limits.model import JointLimitModel
 from armtrack.tracker.fitting.shoulder_prior import ShoulderPrior
 from armtrack.tracker.fitting.surface import irls_weight, robust_kernel
 from armtrack.tracker.fitting.upper_distance_kernel import nearest_part_distances
@@ -33,6 +34,12 @@ from armtrack.tracker.fitting.upper_pose_kernel import (
     fast_pose_applies,
     fast_rigid_rows,
     fast_twists,
+)
+from armtrack.tracker.fitting.upper_priors import (
+    prior_residuals,
+    range_residual,
+    shoulder_residual,
+    shoulder_residual_and_radius,
 )
 from armtrack.tracker.fitting.upper_surface import (
     PART_FRAME,
@@ -125,36 +132,6 @@ class UpperFitConfig:
                 )
 
 
-def _range_residual(x: torch.Tensor, lo: float, hi: float) -> torch.Tensor:
-    return torch.relu(lo - x) + torch.relu(x - hi)
-
-
-def _shoulder_residual(q: torch.Tensor, limits: ShoulderPrior, cfg: UpperFitConfig) -> torch.Tensor:
-    """The shoulder prior's weighted residuals ``(B, 2)`` of both arms' quaternions ``(B, 2, 4)``."""
-    u = limits.penalty_residual(q.reshape(-1, 4), check=False)
-    return math.sqrt(cfg.shoulder_weight) * u.reshape(q.shape[:-1])
-
-
-def prior_residuals(
-    params: UpperBodyParams, limits: ShoulderPrior | None, cfg: UpperFitConfig
-) -> dict[str, torch.Tensor]:
-    """The priors' residuals ``(B, 2)`` per arm (square roots of the weighted penalties:
-    ``shoulder`` when ``limits`` is given, ``elbow``, ``pronation``); none without
-    ``cfg.use_limits``. ``params`` of batch ``(B,)``."""
-    out: dict[str, torch.Tensor] = {}
-    if not cfg.use_limits:
-        return out
-    if limits is not None and cfg.shoulder_prior:
-        out["shoulder"] = _shoulder_residual(params.shoulder_q, limits, cfg)
-    elo, ehi = math.radians(cfg.elbow_min_deg), math.radians(cfg.elbow_max_deg)
-    plo, phi = math.radians(cfg.pronation_min_deg), math.radians(cfg.pronation_max_deg)
-    out["elbow"] = math.sqrt(cfg.elbow_weight) * _range_residual(params.elbow_rad, elo, ehi)
-    out["pronation"] = math.sqrt(cfg.pronation_weight) * _range_residual(
-        params.pronation_rad, plo, phi
-    )
-    return out
-
-
 def _sample_template(
     sizes: torch.Tensor, density: int
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -209,6 +186,9 @@ class _Objective:
     ) -> None:
         self.points, self.sizes, self.cfg, self.viewpoints = points, sizes, cfg, viewpoints
         self.limits = limits if cfg.use_limits and cfg.shoulder_prior else None
+        # a learned field certifies a ball inside it around each pose it evaluates
+        self.certifies = isinstance(self.limits, JointLimitModel)
+        self._inside_rad: torch.Tensor | None = None  # (B, 2) at the last linearisation
         self.use_m2d = cfg.model_to_data_weight > 0 and points.shape[0] > 0
         self._tree: cKDTree | None = None
         self._template: tuple[torch.Tensor, ...] | None = None
@@ -290,10 +270,16 @@ class _Objective:
         return _Association(nearest, used.to(s.dtype))
 
     def residuals(
-        self, x: torch.Tensor, ref: torch.Tensor, assoc: _Association | None
+        self,
+        x: torch.Tensor,
+        ref: torch.Tensor,
+        assoc: _Association | None,
+        *,
+        shoulder: bool = True,
     ) -> dict[str, torch.Tensor]:
         """Residuals ``(B, n)`` per term: ``data`` and ``model_to_data`` distances (mm), and the
-        priors' square roots ``shoulder``, ``elbow``, ``pronation`` (weights included)."""
+        priors' square roots ``shoulder``, ``elbow``, ``pronation`` (weights included).
+        ``shoulder=False``: the shoulder's are zeros, unevaluated (:meth:`certified_inside`)."""
         params, pose, shapes = self.posed(x, ref)
         B = x.shape[0]
         empty = x.new_zeros(B, 0)
@@ -307,8 +293,19 @@ class _Objective:
             s = self._samples(pose)[0]
             diff = s - self.points[assoc.nearest]
             out["model_to_data"] = torch.sqrt((diff * diff).sum(-1) + 1e-12)
-        out.update(self._prior_residuals(params))
+        out.update(prior_residuals(params, self.limits, self.cfg, shoulder=shoulder))
         return out
+
+    def certified_inside(self, step: torch.Tensor, inside_rad: torch.Tensor | None) -> bool:
+        """Whether every element's trial ``x + step`` keeps both shoulders inside the balls
+        certified at the linearisation (``inside_rad (B, 2)``, radians; ``None``: no
+        certificate): a shoulder increment ``δ`` turns the arm by ``|δ|``, so where it is
+        within the radius the shoulder residual is exactly 0 and need not be evaluated."""
+        if inside_rad is None:
+            return False
+        cols = torch.tensor(_SHOULDER_COLUMNS, device=step.device)
+        turn = torch.linalg.vector_norm(step[:, cols].reshape(-1, 2, 3), dim=-1)
+        return bool((turn <= inside_rad).all())
 
     def _plain(self, x: torch.Tensor) -> bool:
         """Whether residuals at ``x`` need no derivatives (no autograd, not a dual tensor)."""
@@ -318,6 +315,19 @@ class _Objective:
 
     def _prior_residuals(self, params: UpperBodyParams) -> dict[str, torch.Tensor]:
         return prior_residuals(params, self.limits, self.cfg)
+
+    def _linearised_priors(self, params: UpperBodyParams) -> dict[str, torch.Tensor]:
+        """The priors' residuals at a linearisation point; a certifying field also leaves each
+        arm's inside radius there in ``_inside_rad`` (the same pass), else ``None``."""
+        self._inside_rad = None
+        if not self.certifies or not self.cfg.use_limits:
+            return self._prior_residuals(params)
+        assert isinstance(self.limits, JointLimitModel)
+        out = prior_residuals(params, self.limits, self.cfg, shoulder=False)
+        out["shoulder"], self._inside_rad = shoulder_residual_and_radius(
+            params.shoulder_q, self.limits, self.cfg
+        )
+        return out
 
     def robust_coefficients(
         self, res: dict[str, torch.Tensor], assoc: _Association | None
@@ -446,7 +456,7 @@ class _Objective:
             r = torch.sqrt((diff * diff).sum(-1) + 1e-12)
             res["model_to_data"] = r
             blocks.append(rigid_block(s, diff / r[..., None], frame_of[part].expand(B, -1)))
-        pri = self._prior_residuals(params)
+        pri = self._linearised_priors(params)
         if pri:
             blocks.append(self._prior_jacobian(x, ref, params, pri))
             res.update(pri)
@@ -478,7 +488,7 @@ class _Objective:
                 h[torch.arange(6), torch.tensor(_SHOULDER_COLUMNS)] = _CD_STEP
                 xs = torch.cat((x64[:, None] + h, x64[:, None] - h), 1).reshape(-1, N_DOF)
                 ref64 = ref.detach().to(torch.float64).repeat_interleave(12, 0)
-                v = _shoulder_residual(unpack_params(xs, ref64).shoulder_q, limits, cfg)
+                v = shoulder_residual(unpack_params(xs, ref64).shoulder_q, limits, cfg)
                 v = v.reshape(B, 2, 2, 3, 2)  # (B, ±, arm of the increment, axis, arm of r)
                 d = (v[:, 0] - v[:, 1]) / (2.0 * _CD_STEP)
                 arm = torch.arange(2, device=x.device)
@@ -502,8 +512,8 @@ class _Objective:
             slope = (
                 math.sqrt(w)
                 * (
-                    _range_residual(angle + _CD_STEP, lo_r, hi_r)
-                    - _range_residual(angle - _CD_STEP, lo_r, hi_r)
+                    range_residual(angle + _CD_STEP, lo_r, hi_r)
+                    - range_residual(angle - _CD_STEP, lo_r, hi_r)
                 )
                 / (2.0 * _CD_STEP)
             ).to(x.dtype)
@@ -515,11 +525,14 @@ class _Objective:
 
     def normal_equations(
         self, x: torch.Tensor, ref: torch.Tensor, method: str
-    ) -> tuple[torch.Tensor, torch.Tensor, _Association | None, torch.Tensor]:
+    ) -> tuple[torch.Tensor, torch.Tensor, _Association | None, torch.Tensor, torch.Tensor | None]:
         """Gradient ``(B, 16)`` and Gauss–Newton Hessian ``(B, 16, 16)`` at ``x`` (robust terms
         by reweighting: ``∇ = Σ 2 c ω r J``, ``H = Σ 2 c ω J Jᵀ`` with ``ω = ρ'(r) / 2r``), the
-        model → data pairs found at ``x`` and the objective ``(B,)`` at ``x`` with those pairs."""
+        model → data pairs found at ``x``, the objective ``(B,)`` at ``x`` with those pairs and
+        the shoulders' certified inside radii ``(B, 2)`` at ``x`` (``None``: none; the rigid
+        Jacobian with a learned field gives them)."""
         cfg = self.cfg
+        self._inside_rad = None
         with torch.no_grad():
             posed = self.posed(x, ref)
         assoc = self.associate(x, ref, posed[1], posed[2])
@@ -535,7 +548,8 @@ class _Objective:
         r0 = torch.cat([res[k] for k in TERM_NAMES], -1)
         grad = (J @ (cw * r0)[..., None])[..., 0]
         H = (J * cw[:, None, :]) @ J.transpose(-1, -2)
-        return grad, H, assoc, sum(self.terms(res, assoc).values())  # type: ignore[return-value]
+        cost = sum(self.terms(res, assoc).values())
+        return grad, H, assoc, cost, self._inside_rad  # type: ignore[return-value]
 
 
 #: Columns of the packed parameters (:data:`PARAM_NAMES`) of the right and left arm's shoulder
