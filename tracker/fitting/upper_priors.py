@@ -1,13 +1,13 @@
 """The upper-body fit's priors as least-squares residuals, per arm: the shoulder's joint-limit
 field (``relu`` of its scaled level, :meth:`armtrack.limits.model.JointLimitModel.penalty_residual`)
 and the elbow and pronation ranges (hinge distances outside them), each weighted by the square root
-of its weight in :class:`~armtrack.tracker.fitting.upper_objective.UpperFitConfig`.
+of its weight in the fit's settings (:class:`PriorSettings`).
 """
 
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import torch
 
@@ -15,10 +15,28 @@ from armtrack.limits.model import JointLimitModel
 from armtrack.tracker.fitting.shoulder_prior import ShoulderPrior
 from armtrack.tracker.fitting.upper_kinematics import UpperBodyParams
 
-if TYPE_CHECKING:
-    from armtrack.tracker.fitting.upper_objective import UpperFitConfig
+__all__ = [
+    "PriorSettings",
+    "prior_residuals",
+    "range_residual",
+    "shoulder_residual",
+    "shoulder_residual_and_radius",
+]
 
-__all__ = ["prior_residuals", "range_residual", "shoulder_residual", "shoulder_residual_and_radius"]
+
+class PriorSettings(Protocol):
+    """The settings the priors read (``UpperFitConfig`` of
+    :mod:`armtrack.tracker.fitting.upper_objective` has them; weights unitless, angles degrees)."""
+
+    use_limits: bool
+    shoulder_prior: bool
+    shoulder_weight: float
+    elbow_weight: float
+    pronation_weight: float
+    elbow_min_deg: float
+    elbow_max_deg: float
+    pronation_min_deg: float
+    pronation_max_deg: float
 
 
 def range_residual(x: torch.Tensor, lo: float, hi: float) -> torch.Tensor:
@@ -26,14 +44,14 @@ def range_residual(x: torch.Tensor, lo: float, hi: float) -> torch.Tensor:
     return torch.relu(lo - x) + torch.relu(x - hi)
 
 
-def shoulder_residual(q: torch.Tensor, limits: ShoulderPrior, cfg: UpperFitConfig) -> torch.Tensor:
+def shoulder_residual(q: torch.Tensor, limits: ShoulderPrior, cfg: PriorSettings) -> torch.Tensor:
     """The shoulder prior's weighted residuals ``(B, 2)`` of both arms' quaternions ``(B, 2, 4)``."""
     u = limits.penalty_residual(q.reshape(-1, 4), check=False)
     return math.sqrt(cfg.shoulder_weight) * u.reshape(q.shape[:-1])
 
 
 def shoulder_residual_and_radius(
-    q: torch.Tensor, limits: JointLimitModel, cfg: UpperFitConfig
+    q: torch.Tensor, limits: JointLimitModel, cfg: PriorSettings
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """:func:`shoulder_residual` and, from the same pass of the field, each arm's certified
     inside radius ``(B, 2)``, radians (:meth:`JointLimitModel.inside_radius_rad`)."""
@@ -44,7 +62,7 @@ def shoulder_residual_and_radius(
 def prior_residuals(
     params: UpperBodyParams,
     limits: ShoulderPrior | None,
-    cfg: UpperFitConfig,
+    cfg: PriorSettings,
     *,
     shoulder: bool = True,
 ) -> dict[str, torch.Tensor]:
