@@ -35,7 +35,7 @@ from armtrack.tracker.fitting.upper_pose_kernel import (
     fast_rigid_rows,
     fast_twists,
 )
-from armtrack.tracker.fitting.upper_priors import (
+from armtrack.tracker.fitting.upper_prior_terms import (
     prior_residuals,
     range_residual,
     shoulder_residual,
