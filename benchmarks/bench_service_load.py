@@ -36,8 +36,8 @@ p99 of ``limits/check`` ≤ 50 ms, RSS flat after the first minute, identical po
 
 Usage::
 
-    python benchmarks/bench_service_load.py [--seconds 180] [--clients 32] [--think-s 0.1]
-        [--n 10000] [--frames 6] [--server subprocess|thread] [--model MODEL.json]
+    python benchmarks/bench_service_load.py [--seconds 180] [--clients 32] [--client-processes 4]
+        [--think-s 0.1] [--n 10000] [--frames 6] [--server subprocess|thread] [--model MODEL.json]
         [--roles check,track,bad,slow] [--cloud-body raw|json]
         [--out results/bench_service_load.json]
 
