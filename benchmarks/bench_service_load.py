@@ -6,7 +6,7 @@ thread of this process (``--server thread``) on a free loopback port with one be
 client, one torch thread and a 1 MiB limit on the limit queries, then runs ``--clients`` (32)
 client threads (httpx, ``TCP_NODELAY``) for ``--seconds`` (180), spread over
 ``--client-processes`` (4) spawned processes that start together: in one process the clients'
-own interpreter lock adds to the latencies they measure (10–18 ms at the check's p99 here).
+own interpreter lock would add to the latencies they measure.
 Client ``i`` plays role ``ROLES[i % 8]``:
 
 * **check**: ``POST /v1/limits/check`` with ``--n`` (10,000) random quaternions as raw float32

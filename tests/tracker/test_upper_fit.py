@@ -314,19 +314,7 @@ def test_certified_trial_steps_skip_the_field_and_change_nothing(
     same, bit for bit, as with a prior that certifies nothing, with fewer field evaluations."""
     p = true_params()
     pts = cloud(p, n=600)
-    each = [perturbed(p, seed=s, deg=8.0) for s in (1, 2, 3)]
-    starts = UpperBodyParams(
-        *(
-            torch.stack([getattr(e, f) for e in each])
-            for f in (
-                "thorax_rotvec",
-                "thorax_translation_mm",
-                "shoulder_q",
-                "elbow_rad",
-                "pronation_rad",
-            )
-        )
-    )
+    starts = UpperBodyParams.stack([perturbed(p, seed=s, deg=8.0) for s in (1, 2, 3)])
     assert bool(model.contains(starts.shoulder_q).all())  # the certificate has balls to give
     cfg = UpperFitConfig(max_iter=8)
     plain = _Uncertified(model)
@@ -343,4 +331,6 @@ def test_certified_trial_steps_skip_the_field_and_change_nothing(
     assert 0 < calls["n"] < plain.calls, (calls["n"], plain.calls)
     for name in ("thorax_rotvec", "thorax_translation_mm", "shoulder_q", "elbow_rad"):
         assert torch.equal(getattr(got.params, name), getattr(want.params, name)), name
-    assert torch.equal(got.objective, want.objective) and torch.equal(got.iterations, want.iterations)
+    assert torch.equal(got.objective, want.objective) and torch.equal(
+        got.iterations, want.iterations
+    )

@@ -192,6 +192,13 @@ class UpperBodyParams:
             pronation_rad=torch.zeros(*batch_shape, 2, **kw),
         )
 
+    @classmethod
+    def stack(cls, params: list[UpperBodyParams]) -> UpperBodyParams:
+        """Parameters of one batch shape ``()`` each, stacked into a batch ``(len(params),)``."""
+        return cls(
+            *(torch.stack([getattr(p, f.name) for p in params]) for f in dataclasses.fields(cls))
+        )
+
     def __getitem__(self, index: object) -> UpperBodyParams:
         """Index the batch dims (fields must already share them; no ``...`` in ``index``)."""
         b = self.batch_shape

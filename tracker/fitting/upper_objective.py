@@ -303,9 +303,8 @@ class _Objective:
         within the radius the shoulder residual is exactly 0 and need not be evaluated."""
         if inside_rad is None:
             return False
-        cols = torch.tensor(_SHOULDER_COLUMNS, device=step.device)
-        turn = torch.linalg.vector_norm(step[:, cols].reshape(-1, 2, 3), dim=-1)
-        return bool((turn <= inside_rad).all())
+        increments = step[:, 6:].reshape(-1, 2, 5)[..., :3]  # per arm (PARAM_NAMES order)
+        return bool((torch.linalg.vector_norm(increments, dim=-1) <= inside_rad).all())
 
     def _plain(self, x: torch.Tensor) -> bool:
         """Whether residuals at ``x`` need no derivatives (no autograd, not a dual tensor)."""
@@ -313,15 +312,12 @@ class _Objective:
             return False
         return fwAD.unpack_dual(x).tangent is None
 
-    def _prior_residuals(self, params: UpperBodyParams) -> dict[str, torch.Tensor]:
-        return prior_residuals(params, self.limits, self.cfg)
-
     def _linearised_priors(self, params: UpperBodyParams) -> dict[str, torch.Tensor]:
         """The priors' residuals at a linearisation point; a certifying field also leaves each
         arm's inside radius there in ``_inside_rad`` (the same pass), else ``None``."""
         self._inside_rad = None
-        if not self.certifies or not self.cfg.use_limits:
-            return self._prior_residuals(params)
+        if not self.certifies:
+            return prior_residuals(params, self.limits, self.cfg)
         assert isinstance(self.limits, JointLimitModel)
         out = prior_residuals(params, self.limits, self.cfg, shoulder=False)
         out["shoulder"], self._inside_rad = shoulder_residual_and_radius(

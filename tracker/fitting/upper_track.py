@@ -273,15 +273,6 @@ def _rotvec(R: np.ndarray) -> torch.Tensor:
     )
 
 
-def _stack(params: list[UpperBodyParams]) -> UpperBodyParams:
-    return UpperBodyParams(
-        *(
-            torch.stack([getattr(p, f.name) for p in params])
-            for f in dataclasses.fields(UpperBodyParams)
-        )
-    )
-
-
 def _total(terms: dict[str, torch.Tensor]) -> torch.Tensor:
     return sum(terms.values())  # type: ignore[return-value]
 
@@ -317,7 +308,9 @@ def search_upper_body(
             )
         )
     kw = {"viewpoints_mm": viewpoints_mm}
-    thorax = fit_upper_body(points_mm, _stack(starts), sizes, limits, fcfg, free=_THORAX_FREE, **kw)
+    thorax = fit_upper_body(
+        points_mm, UpperBodyParams.stack(starts), sizes, limits, fcfg, free=_THORAX_FREE, **kw
+    )
     base = thorax.params[thorax.best]
     q_grid, b_grid = search_grid(cfg)
     G = q_grid.shape[0]
@@ -360,7 +353,7 @@ def search_upper_body(
     # the pairs refined on the data alone, each arm moved to the exact equivalent the priors
     # like best (a prior-bound refinement could not cross to it), then refined with the priors
     free_cfg = dataclasses.replace(fcfg, use_limits=False)
-    data_only = fit_upper_body(points_mm, _stack(pairs), sizes, None, free_cfg, **kw)
+    data_only = fit_upper_body(points_mm, UpperBodyParams.stack(pairs), sizes, None, free_cfg, **kw)
     preferred, _ = prefer_equivalents(data_only.params, limits, fcfg)
     res = fit_upper_body(points_mm, preferred, sizes, limits, fcfg, **kw)
     order = torch.argsort(res.objective, stable=True)
@@ -446,7 +439,12 @@ class UpperBodyTracker:
                     starts.append(dataclasses.replace(last, shoulder_q=q))
         fcfg = dataclasses.replace(cfg.fit, max_iter=cfg.warm_max_iter)
         res = fit_upper_body(
-            pts, _stack(starts), self.sizes, self.fit_limits, fcfg, viewpoints_mm=self.viewpoints
+            pts,
+            UpperBodyParams.stack(starts),
+            self.sizes,
+            self.fit_limits,
+            fcfg,
+            viewpoints_mm=self.viewpoints,
         )
         best = int(torch.argmin(res.objective))
         if float(res.objective[0]) <= float(res.objective[best]) * (1.0 + cfg.tie_tolerance):

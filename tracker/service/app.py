@@ -144,16 +144,14 @@ def create_app(
             that request handlers win the cores over fits.
         fit_idle: also run the worker processes in Linux's idle scheduling class
             (``SCHED_IDLE``; ignored where there is none): fits then use only the CPU time
-            the request handlers leave, which kept the limit checks' latency lower under load
-            than niceness alone (docs/service.md).
+            the request handlers leave (docs/service.md says why).
         threads: set torch's intra-op threads and OpenCV's threads to this (process-wide);
             ``None`` leaves them as they are. ``armtrack serve`` passes 1 by default: parallel
             sessions then use one core each instead of fighting over all of them.
         inline_check_max: ``/v1/limits/check`` requests of at most this many orientations
             without ``distance`` are answered on the event loop (a few milliseconds) instead of
-            in a worker thread: many small torch calls, each handing the GIL back and forth
-            with the loop, made the threaded check's tail grow under concurrent load
-            (docs/service.md). 0: always in a thread.
+            in a worker thread, where each of the check's many small torch calls must win the
+            GIL back from the loop (docs/service.md). 0: always in a thread.
         warm_lookup: build each model's ``contains`` lookup grid now (a second or two per
             model), so that limit checks of any batch size use it.
         tokens: bearer tokens accepted, ``{token: client name}`` (name ``""``: clients are
